@@ -1,0 +1,81 @@
+"""Decode a recorded servo loop back into an engine :class:`~servo_sim.core.engine.Trace`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from servo_sim.bag.reader import BagReader
+from servo_sim.core.cdr import decode_joint_state
+from servo_sim.core.engine import SIGNALS, Trace
+from servo_sim.errors import BagError
+from servo_sim.params import Config, build_config
+
+#: signal -> (topic basename, field, index): where each engine signal is in the bag.
+SIGNAL_SOURCES = {
+    'reference': ('reference', 'position'),
+    'theta_s': ('joint_states', 'position'),
+    'omega_s': ('joint_states', 'velocity'),
+    'theta_m': ('motor_state', 'position'),
+    'omega_m': ('motor_state', 'velocity'),
+    'current': ('motor_state', 'effort'),
+    'theta_meas': ('measured_joint_states', 'position'),
+    'omega_meas': ('measured_joint_states', 'velocity'),
+    'u_controller': ('controller_command', 'effort'),
+    'u_lead': ('lead_command', 'effort'),
+    'u_drive': ('drive_command', 'effort'),
+}
+LOOP_TOPIC_NAMES = frozenset(topic for topic, _ in SIGNAL_SOURCES.values())
+
+
+def read_trace(path: str | Path, *, namespace: str | None = None) -> Trace:
+    """Per-tick samples of a recorded loop (one row per ``joint_states`` stamp).
+
+    Topics are matched by base name (``/ns/joint_states`` -> ``joint_states``), or under
+    ``namespace`` only.  A signal whose topic is missing is NaN; a tick missing on a recorded
+    topic raises BagError.
+    """
+    columns: dict[str, dict[int, tuple[float, ...]]] = {}
+    with BagReader(path) as reader:
+        config = embedded_config(reader.custom_data)
+        for msg in reader.messages():
+            prefix, _, base = msg.topic.rpartition('/')
+            if base not in LOOP_TOPIC_NAMES or (namespace is not None
+                                                and prefix != namespace.rstrip('/')):
+                continue
+            data = decode_joint_state(msg.data)
+            columns.setdefault(base, {})[data.stamp_ns] = (data.position, data.velocity,
+                                                             data.effort)
+    if 'joint_states' not in columns:
+        raise BagError(f'{path}: no joint_states topic recorded')
+    t_ns = np.array(sorted(columns['joint_states']), dtype=np.int64)
+    signals = {}
+    fields = {'position': 0, 'velocity': 1, 'effort': 2}
+    for name in SIGNALS:
+        topic, field = SIGNAL_SOURCES[name]
+        rows = columns.get(topic)
+        if rows is None:
+            signals[name] = np.full(len(t_ns), np.nan)
+            continue
+        missing = [int(t) for t in t_ns if int(t) not in rows]
+        if missing:
+            raise BagError(f'{path}: topic {topic} lacks {len(missing)} tick(s), first at '
+                           f'{missing[0]} ns')
+        index = fields[field]
+        signals[name] = np.array([rows[int(t)][index][0] for t in t_ns])
+    return Trace(t_ns=t_ns, signals=signals, config=config or {})
+
+
+def embedded_config(custom_data: dict[str, str]) -> Config | None:
+    """The full configuration a bag embeds (custom_data ``servo_sim.config``), if any."""
+    text = custom_data.get('servo_sim.config', '')
+    if not text:
+        return None
+    try:
+        tree = yaml.safe_load(text)
+        return build_config({key: section['ros__parameters'] for key, section in tree.items()},
+                            strict=False)
+    except (yaml.YAMLError, KeyError, TypeError, AttributeError, ValueError) as err:
+        raise BagError(f'embedded configuration is not a parameter file: {err}') from err

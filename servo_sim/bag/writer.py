@@ -1,0 +1,327 @@
+"""BagWriter: a rosbag2 (Jazzy) bag directory with one MCAP file, written without ROS.
+
+``BagWriter(path)`` creates ``path/`` holding ``<name>_0.mcap`` (profile ``ros2``, one
+``ros2msg`` schema per type, channels with ``cdr`` encoding and rosbag2's channel metadata
+``offered_qos_profiles`` / ``topic_type_hash``) and, on ``finish()``, the MCAP metadata record
+``rosbag2`` (``serialized_metadata``) and ``metadata.yaml`` (version 9).
+
+Crash safety (chunk/flush policy): messages go into an in-memory MCAP chunk that is written
+and flushed to the OS when it holds ``chunk_messages`` messages or ``chunk_size`` bytes
+(uncompressed), whichever comes first. After a SIGKILL only the messages of that one open
+chunk are lost (at most ``chunk_messages``); everything before is in the file and readable
+by BagReader and ``reindex``. The ``metadata`` and ``custom_data`` records are written and
+flushed at creation, so a killed bag still carries the configuration that produced it.
+``flush()`` closes the open chunk on demand (e.g. from a timer when traffic pauses).
+Not thread-safe. Pure module: it must not import rclpy.
+"""
+
+from __future__ import annotations
+
+from importlib.metadata import PackageNotFoundError, version
+import os
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any, Dict, List, Mapping, Optional, Type, Union
+
+from mcap.writer import CompressionType, IndexType
+from mcap.writer import LIBRARY_IDENTIFIER as MCAP_LIBRARY
+from mcap.writer import Writer as McapWriter
+
+from servo_sim.bag.metadata import (
+    build_metadata, METADATA_FILE, serialized_metadata, TopicInfo, write_metadata_file)
+from servo_sim.bag.msgdefs import (
+    message_definition, normalize_type, SCHEMA_ENCODING, type_description_hash)
+from servo_sim.bag.qos import parse_qos_profiles, ProfilesLike, qos_profiles_yaml
+from servo_sim.errors import BagError
+
+__all__ = ['BagWriter', 'CUSTOM_DATA_RECORD', 'DEFAULT_CHUNK_MESSAGES', 'DEFAULT_CHUNK_SIZE',
+           'ROSBAG2_RECORD']
+
+DEFAULT_CHUNK_SIZE = 64 * 1024
+"""Chunk size limit in bytes of uncompressed records (rosbag2's default is 768 KiB)."""
+DEFAULT_CHUNK_MESSAGES = 100
+"""Messages per chunk: the most a SIGKILL of the writer can lose."""
+ROSBAG2_RECORD = 'rosbag2'
+"""MCAP metadata record rosbag2 writes on close (key ``serialized_metadata``)."""
+CUSTOM_DATA_RECORD = 'servo_sim.custom_data'
+"""MCAP metadata record holding the initial custom_data (read back by reindex after a kill)."""
+_U64_MAX = 2 ** 64 - 1
+_COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
+                'none': CompressionType.NONE}
+
+try:
+    _VERSION = version('servo_sim')
+except PackageNotFoundError:
+    _VERSION = '0.1.0'
+LIBRARY = f'servo_sim/{_VERSION} {MCAP_LIBRARY}'
+
+
+class _Sink:
+    """File wrapper for the MCAP writer that notes when records reached the file."""
+
+    __slots__ = ('file', 'dirty')
+
+    def __init__(self, file: IO[bytes]) -> None:
+        self.file = file
+        self.dirty = False
+
+    def write(self, data: bytes) -> int:
+        self.dirty = True
+        return self.file.write(data)
+
+    def tell(self) -> int:
+        return self.file.tell()
+
+    def flush(self) -> None:
+        self.file.flush()
+        self.dirty = False
+
+
+def _str_map(mapping: Mapping[str, str], what: str) -> Dict[str, str]:
+    """Return ``mapping`` as a dict of str -> str; BagError naming ``what`` otherwise."""
+    out = dict(mapping)
+    for key, value in out.items():
+        if not isinstance(key, str) or not isinstance(value, str):
+            raise BagError(f'{what} must map str to str, got {key!r}: {value!r}')
+    return out
+
+
+class BagWriter:
+    """Write a rosbag2 bag directory (metadata v9 + one MCAP file); a context manager.
+
+    ``path`` is the bag directory (created; it must not already hold a bag unless
+    ``overwrite``). ``compression``: ``'zstd'``, ``'lz4'`` or ``'none'`` (MCAP chunk
+    compression). ``chunk_size`` (bytes) and ``chunk_messages`` bound an open chunk, i.e. what
+    a kill can lose. ``custom_data`` goes to metadata.yaml's custom_data; ``metadata`` maps
+    MCAP metadata record names to str -> str mappings (e.g. the full configuration).
+    """
+
+    def __init__(self, path: Union[str, Path], *, compression: str = 'zstd',
+                 chunk_size: int = DEFAULT_CHUNK_SIZE,
+                 chunk_messages: int = DEFAULT_CHUNK_MESSAGES,
+                 custom_data: Optional[Mapping[str, str]] = None,
+                 metadata: Optional[Mapping[str, Mapping[str, str]]] = None,
+                 overwrite: bool = False) -> None:
+        self.path = Path(path)
+        self.mcap_path = self.path / f'{self.path.name}_0.mcap'
+        if compression not in _COMPRESSION:
+            raise BagError(f'{self.path}: compression {compression!r} is not one of '
+                           f'{", ".join(_COMPRESSION)}')
+        if not isinstance(chunk_size, int) or chunk_size < 1:
+            raise BagError(f'{self.path}: chunk_size {chunk_size!r} must be an int >= 1')
+        if not isinstance(chunk_messages, int) or chunk_messages < 1:
+            raise BagError(f'{self.path}: chunk_messages {chunk_messages!r} must be an int >= 1')
+        self._custom_data = _str_map(custom_data or {}, 'custom_data')
+        records = {str(name): _str_map(value, f'metadata[{name!r}]')
+                   for name, value in (metadata or {}).items()}
+        if ROSBAG2_RECORD in records:
+            raise BagError(f'{self.path}: metadata record name {ROSBAG2_RECORD!r} is reserved')
+        self._chunk_messages = chunk_messages
+        self._file = self._create(overwrite)
+        self._sink = _Sink(self._file)
+        self._mcap = McapWriter(
+            self._sink, chunk_size=chunk_size, compression=_COMPRESSION[compression],
+            index_types=IndexType.ALL, repeat_channels=True, repeat_schemas=True,
+            use_chunking=True, use_statistics=True, use_summary_offsets=True, enable_crcs=True)
+        self._schemas: Dict[str, int] = {}
+        self._topic_ids: Dict[str, int] = {}
+        self._topics: Dict[int, TopicInfo] = {}
+        self._counts: Dict[int, int] = {}
+        self._start: Optional[int] = None
+        self._end: Optional[int] = None
+        self._pending = 0
+        self._info: Optional[Dict[str, Any]] = None
+        try:
+            self._mcap.start(profile='ros2', library=LIBRARY)
+            for name, value in records.items():
+                self._mcap.add_metadata(name, value)
+            if self._custom_data:
+                self._mcap.add_metadata(CUSTOM_DATA_RECORD, dict(self._custom_data))
+            self._sink.flush()
+        except OSError as err:
+            self._file.close()
+            raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
+
+    def _create(self, overwrite: bool) -> IO[bytes]:
+        """Create the bag directory and open the MCAP file exclusively."""
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+            existing = [p for p in self.path.iterdir()
+                        if p.name == METADATA_FILE or p.suffix == '.mcap']
+            if existing and not overwrite:
+                raise BagError(f'{self.path}: already holds a bag ({existing[0].name}); '
+                               f'choose another directory or overwrite')
+            for old in existing:
+                old.unlink()
+            return open(self.mcap_path, 'xb')
+        except BagError:
+            raise
+        except OSError as err:
+            raise BagError(f'{self.path}: cannot create bag: {err.strerror or err}') from err
+
+    # --- context manager ----------------------------------------------------------------
+
+    def __enter__(self) -> 'BagWriter':
+        return self
+
+    def __exit__(self, exc_type: Optional[Type[BaseException]],
+                 exc: Optional[BaseException], tb: Optional[TracebackType]) -> None:
+        self.finish()
+
+    # --- topics and messages --------------------------------------------------------------
+
+    def add_topic(self, name: str, msgtype: str, *,
+                  offered_qos_profiles: ProfilesLike = None,
+                  type_hash: Optional[str] = None) -> int:
+        """Register topic ``name`` (fully qualified, e.g. ``/joint_states``) of ``msgtype``.
+
+        ``offered_qos_profiles``: QosProfile(s), mappings or a rosbag2 YAML string; None =
+        the loop QoS (RELIABLE, TRANSIENT_LOCAL, KEEP_LAST 1000). ``type_hash`` defaults to
+        the installed RIHS01 hash of the type. Returns the channel id; registering the same
+        topic again with the same type returns the same id.
+        """
+        self._check_open()
+        msgtype = normalize_type(msgtype)
+        if not isinstance(name, str) or not name:
+            raise BagError(f'{self.mcap_path}: topic name {name!r} must be a non-empty str')
+        if name in self._topic_ids:
+            channel_id = self._topic_ids[name]
+            if self._topics[channel_id].msgtype != msgtype:
+                raise BagError(f'{self.mcap_path}: topic {name} already has type '
+                               f'{self._topics[channel_id].msgtype}, not {msgtype}')
+            return channel_id
+        qos = qos_profiles_yaml(parse_qos_profiles(offered_qos_profiles))
+        type_hash = type_description_hash(msgtype) if type_hash is None else type_hash
+        try:
+            schema_id = self._schemas.get(msgtype)
+            if schema_id is None:
+                schema_id = self._mcap.register_schema(
+                    msgtype, SCHEMA_ENCODING, message_definition(msgtype).encode('utf-8'))
+                self._schemas[msgtype] = schema_id
+            channel_id = self._mcap.register_channel(
+                name, 'cdr', schema_id,
+                {'offered_qos_profiles': qos, 'topic_type_hash': type_hash})
+            self._after_write()
+        except OSError as err:
+            raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
+        self._topic_ids[name] = channel_id
+        self._topics[channel_id] = TopicInfo(name, msgtype, 0, 'cdr', qos, type_hash)
+        self._counts[channel_id] = 0
+        return channel_id
+
+    def write(self, topic: Union[str, int], data: bytes, log_time_ns: int,
+              publish_time_ns: Optional[int] = None) -> None:
+        """Append one serialized (CDR) message to ``topic`` (name or channel id).
+
+        ``log_time_ns``: receive/log time in integer ns (the sim time of its tick);
+        ``publish_time_ns`` defaults to it.
+        """
+        channel_id = topic if topic.__class__ is int else self._topic_ids.get(topic)
+        count = self._counts.get(channel_id)
+        if count is None or self._info is not None:
+            self._check_open()
+            raise BagError(f'{self.mcap_path}: unknown topic {topic!r} (call add_topic first)')
+        if log_time_ns.__class__ is not int or not 0 <= log_time_ns <= _U64_MAX:
+            raise BagError(f'{self.mcap_path}: log time {log_time_ns!r} must be an int in '
+                           f'[0, 2**64) ns')
+        if publish_time_ns is None:
+            publish_time_ns = log_time_ns
+        elif publish_time_ns.__class__ is not int or not 0 <= publish_time_ns <= _U64_MAX:
+            raise BagError(f'{self.mcap_path}: publish time {publish_time_ns!r} must be an int '
+                           f'in [0, 2**64) ns')
+        count += 1
+        try:
+            self._mcap.add_message(channel_id, log_time_ns, data, publish_time_ns,
+                                   count & 0xFFFFFFFF)
+        except OSError as err:
+            raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
+        self._counts[channel_id] = count
+        if self._start is None or log_time_ns < self._start:
+            self._start = log_time_ns
+        if self._end is None or log_time_ns > self._end:
+            self._end = log_time_ns
+        self._pending += 1
+        if self._sink.dirty:
+            self._after_write()
+        elif self._pending >= self._chunk_messages:
+            self.flush()
+
+    def _after_write(self) -> None:
+        """Push records the MCAP writer emitted (a finished chunk) to the OS."""
+        if self._sink.dirty:
+            self._sink.flush()
+            self._pending = 0
+
+    def flush(self) -> None:
+        """Close the open chunk (if it holds messages) and flush the file to the OS."""
+        self._check_open()
+        try:
+            self._mcap.flush()
+        except OSError as err:
+            raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
+        self._sink.dirty = False
+        self._pending = 0
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Write an MCAP metadata record now (str -> str), e.g. results at the end of a run."""
+        self._check_open()
+        if name == ROSBAG2_RECORD:
+            raise BagError(f'{self.mcap_path}: metadata record name {name!r} is reserved')
+        record = _str_map(data, f'metadata[{name!r}]')
+        try:
+            self._mcap.add_metadata(name, record)
+            self._sink.flush()
+        except OSError as err:
+            raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        """Set one custom_data entry of metadata.yaml (written by finish())."""
+        self._check_open()
+        self._custom_data.update(_str_map({key: value}, 'custom_data'))
+
+    # --- state ----------------------------------------------------------------------------
+
+    @property
+    def finished(self) -> bool:
+        """True once finish() has run."""
+        return self._info is not None
+
+    @property
+    def message_count(self) -> int:
+        """Number of messages written so far."""
+        return sum(self._counts.values())
+
+    @property
+    def topics(self) -> List[TopicInfo]:
+        """The registered topics with their message counts so far."""
+        return [TopicInfo(t.name, t.msgtype, self._counts[cid], t.serialization_format,
+                          t.offered_qos_profiles, t.type_description_hash)
+                for cid, t in self._topics.items()]
+
+    def _check_open(self) -> None:
+        if self._info is not None:
+            raise BagError(f'{self.mcap_path}: bag is already finished')
+
+    def finish(self) -> Dict[str, Any]:
+        """Write the summary, the rosbag2 record and metadata.yaml; return the metadata.
+
+        Idempotent: later calls return the same metadata mapping.
+        """
+        if self._info is not None:
+            return self._info
+        info = build_metadata(file_name=self.mcap_path.name, topics=self.topics,
+                              start_ns=self._start, end_ns=self._end,
+                              custom_data=self._custom_data)
+        self._info = info
+        try:
+            self._mcap.add_metadata(ROSBAG2_RECORD,
+                                    {'serialized_metadata': serialized_metadata(info)})
+            self._mcap.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        except OSError as err:
+            raise BagError(f'{self.mcap_path}: cannot finish: {err.strerror or err}') from err
+        finally:
+            self._file.close()
+        write_metadata_file(self.path, info)
+        return info

@@ -1,0 +1,415 @@
+"""``experiment``: run one step experiment through the node graph, record it, print metrics.
+
+    experiment PRESET|PARAMS_FILE [--out BAG_DIR] [--duration SECONDS] [--single-process]
+    experiment --all [--single-process]
+
+Every node runs as its own process (``--single-process``: all nodes in this process with one
+executor).  The runner writes the run's complete parameter file next to the bag, starts the
+nodes with it, waits until the graph is connected (matched endpoints, no fixed sleeps), starts
+the plant (``~/start``), shows progress, lets the recorder close the bag after the last tick,
+stops every process (also on Ctrl-C or when a node dies) and prints the step metrics.
+Exit code 0 on success; 1 with a one-line reason on any failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import ctypes
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from servo_sim.core.metrics import StepInfo, step_metrics
+from servo_sim.errors import ExperimentError, ServoSimError
+from servo_sim.params import (EXPERIMENT, LOOP_NODES, PLANT, RECORDER, Config, seconds_to_ns,
+                              tick_ns)
+from servo_sim.presets import PRESETS, load, params_file_text, run_nodes
+
+#: topic -> minimum subscriptions the runner waits for (the recorder is one of them).
+EXPECTED_SUBSCRIBERS = {
+    'joint_states': 3, 'measured_joint_states': 3, 'reference': 2, 'controller_command': 2,
+    'lead_command': 2, 'drive_command': 2, 'motor_state': 1, '/clock': 1,
+}
+CONNECT_TIMEOUT_S = 60.0
+STOP_TIMEOUT_S = 5.0
+
+
+@dataclass
+class Result:
+    """Outcome of one experiment."""
+
+    name: str
+    bag: Path
+    ticks: int
+    wall_s: float
+    metrics: StepInfo
+    trace: Any
+
+
+def _pdeathsig() -> None:  # pragma: no cover - runs in the child
+    """Children die with the runner (no orphans even if it is SIGKILLed)."""
+    try:
+        ctypes.CDLL('libc.so.6').prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def executable(name: str) -> list[str]:
+    """Command line of a servo_sim executable (next to this Python, else on PATH)."""
+    here = Path(sys.executable).parent / name
+    if here.exists():
+        return [str(here)]
+    found = shutil.which(name)
+    if found:
+        return [found]
+    module = 'servo_sim.nodes.' + name
+    return [sys.executable, '-m', module]
+
+
+def run_config(config: Config, *, name: str, out: Path, duration: float,
+               mode: str | None = None) -> Config:
+    """The configuration the nodes of a run get: duration, no autostart, recorder output."""
+    run = copy.deepcopy(config)
+    run[EXPERIMENT]['duration'] = duration
+    run[PLANT]['duration'] = duration
+    run[PLANT]['autostart'] = False
+    if mode:
+        for node in LOOP_NODES:
+            run[node]['mode'] = mode
+    ticks = round(seconds_to_ns(duration) / tick_ns(run[PLANT]['rate_hz']))
+    lockstep = run[PLANT]['mode'] == 'lockstep'
+    run[RECORDER].update(output=str(out), stop_after_ticks=ticks + 1 if lockstep else 0,
+                         config_file=str(out / 'params.yaml'), preset=name)
+    return run
+
+
+class Runner:
+    """Runs one experiment; see the module docstring."""
+
+    def __init__(self, *, name: str, config: Config, out: Path, duration: float | None = None,
+                 single_process: bool = False, mode: str | None = None,
+                 progress: bool | None = None) -> None:
+        self.name = name
+        self.out = out
+        duration = config[EXPERIMENT]['duration'] if duration is None else duration
+        if not duration > 0:
+            raise ExperimentError(f'--duration must be > 0 s, not {duration}')
+        self.config = run_config(config, name=name, out=out, duration=duration, mode=mode)
+        self.ts_ns = tick_ns(self.config[PLANT]['rate_hz'])
+        self.ticks = round(seconds_to_ns(duration) / self.ts_ns)
+        self.lockstep = self.config[PLANT]['mode'] == 'lockstep'
+        self.single_process = single_process
+        self.progress = sys.stderr.isatty() if progress is None else progress
+        self.stall_s = self.config[PLANT]['stall_timeout']
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, Path] = {}
+        self.last_stamp = -1
+        self._last_progress = time.monotonic()
+
+    # -- public ---------------------------------------------------------------------------
+    def run(self) -> Result:
+        """Run, record and evaluate; raises ExperimentError with a one-line reason."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        params = self.out / 'params.yaml'
+        params.write_text(f'# servo_sim run file of {self.name!r}: every parameter of every '
+                          f'node\n' + params_file_text(self.config))
+        start = time.monotonic()
+        if self.single_process:
+            self._run_in_process(params)
+        else:
+            self._run_processes(params)
+        wall = time.monotonic() - start
+        return self._evaluate(wall)
+
+    # -- separate processes ------------------------------------------------------------------
+    def _run_processes(self, params: Path) -> None:
+        import rclpy
+        logdir = Path(tempfile.mkdtemp(prefix='servo_sim_logs_'))
+        rclpy.init(args=[])
+        node = None
+        try:
+            node = self._monitor_node(rclpy)
+            for name in run_nodes():
+                log = logdir / f'{name}.log'
+                self.logs[name] = log
+                with open(log, 'wb') as fh:
+                    self.procs[name] = subprocess.Popen(
+                        executable(name) + ['--ros-args', '--params-file', str(params)],
+                        stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                        preexec_fn=_pdeathsig)
+            self._connect(node, lambda: self._check_children())
+            self._start_plant(node)
+            self._wait_done(node, lambda: self._check_children(done_ok=True),
+                            lambda: self.procs[RECORDER].poll() is not None)
+            self._stop_children()
+            code = self.procs[RECORDER].returncode
+            if code != 0:
+                raise ExperimentError(f'recorder exited with code {code}: '
+                                      f'{self._log_tail(RECORDER)}')
+        finally:
+            self._stop_children()
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+        shutil.rmtree(logdir, ignore_errors=True)
+
+    def _check_children(self, done_ok: bool = False) -> None:
+        for name, proc in self.procs.items():
+            code = proc.poll()
+            if code is None or (done_ok and name == RECORDER and code == 0):
+                continue
+            raise ExperimentError(f'node {name} (pid {proc.pid}) exited with code {code} at '
+                                  f'tick {max(self.last_stamp, 0) // self.ts_ns}: '
+                                  f'{self._log_tail(name)}')
+
+    def _log_tail(self, name: str) -> str:
+        try:
+            lines = [ln for ln in self.logs[name].read_text(errors='replace').splitlines()
+                     if ln.strip()]
+        except (OSError, KeyError):
+            return 'no log'
+        errors = [ln for ln in lines if 'error' in ln.lower()]
+        return (errors or lines or ['no output'])[-1].strip()
+
+    def _stop_children(self) -> None:
+        alive = [p for p in self.procs.values() if p.poll() is None]
+        for proc in alive:
+            proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + STOP_TIMEOUT_S
+        for proc in alive:
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+    # -- one process -------------------------------------------------------------------------
+    def _run_in_process(self, params: Path) -> None:
+        import rclpy
+        from servo_sim.nodes.encoder import EncoderNode
+        from servo_sim.nodes.friction_compensator import FrictionCompensatorNode
+        from servo_sim.nodes.lead_compensator import LeadCompensatorNode
+        from servo_sim.nodes.p_controller import PControllerNode
+        from servo_sim.nodes.plant import PlantNode
+        from servo_sim.nodes.recorder import RecorderNode
+        from servo_sim.nodes.step_reference import StepReferenceNode
+        rclpy.init(args=['--ros-args', '--params-file', str(params)])
+        nodes: list[Any] = []
+        try:
+            recorder = RecorderNode(on_complete=lambda: None)
+            nodes = [recorder] + [cls() for cls in (
+                PlantNode, EncoderNode, StepReferenceNode, PControllerNode,
+                LeadCompensatorNode, FrictionCompensatorNode)]
+            plant = nodes[1]
+            monitor = self._monitor_node(rclpy)
+            nodes.append(monitor)
+            from servo_sim.nodes.runtime import make_executor
+            executor = make_executor()
+            for n in nodes:
+                executor.add_node(n)
+            self._connect(monitor, lambda: None, executor=executor)
+            plant.start()
+            self._wait_done(monitor, lambda: None, lambda: recorder.writer.finished,
+                            executor=executor)
+        except ServoSimError as err:
+            raise ExperimentError(str(err)) from err
+        finally:
+            for n in nodes:
+                n.destroy_node()
+            rclpy.try_shutdown()
+
+    # -- shared ------------------------------------------------------------------------------
+    def _monitor_node(self, rclpy: Any) -> Any:
+        from sensor_msgs.msg import JointState
+        from servo_sim.nodes.recorder import stamp_of
+        from servo_sim.nodes.runtime import LOOP_QOS
+        node = rclpy.create_node('experiment_monitor')
+
+        def on_state(data: bytes) -> None:
+            self.last_stamp = stamp_of(data)
+            self._last_progress = time.monotonic()
+        node.create_subscription(JointState, 'joint_states', on_state, LOOP_QOS, raw=True)
+        return node
+
+    def _spin(self, node: Any, executor: Any) -> None:
+        executor.spin_once(timeout_sec=0.05)
+
+    def _connect(self, node: Any, check: Any, executor: Any = None) -> None:
+        from servo_sim.nodes.runtime import make_executor
+        executor = executor or self._own_executor(node, make_executor)
+        deadline = time.monotonic() + CONNECT_TIMEOUT_S
+        missing = 'nothing yet'
+        while time.monotonic() < deadline:
+            check()
+            missing = self._missing_endpoints(node)
+            if not missing:
+                return
+            self._spin(node, executor)
+        raise ExperimentError(f'graph did not connect within {CONNECT_TIMEOUT_S:g} s: '
+                              f'{missing}')
+
+    def _own_executor(self, node: Any, make: Any) -> Any:
+        if getattr(self, '_executor', None) is None:
+            self._executor = make()
+            self._executor.add_node(node)
+        return self._executor
+
+    def _missing_endpoints(self, node: Any) -> str:
+        for topic, subs in EXPECTED_SUBSCRIBERS.items():
+            pubs = node.count_publishers(topic)
+            have = node.count_subscribers(topic) - (topic == 'joint_states')
+            if pubs < 1 or have < subs:
+                return f'{topic} has {pubs} publisher(s) and {have} of {subs} subscriber(s)'
+        return ''
+
+    def _start_plant(self, node: Any) -> None:
+        from std_srvs.srv import Trigger
+        client = node.create_client(Trigger, f'/{PLANT}/start')
+        deadline = time.monotonic() + CONNECT_TIMEOUT_S
+        while not client.service_is_ready():
+            self._check_children()
+            if time.monotonic() > deadline:
+                raise ExperimentError('plant ~/start service did not appear')
+            self._spin(node, self._executor)
+        future = client.call_async(Trigger.Request())
+        while not future.done():
+            self._check_children()
+            if time.monotonic() > deadline:
+                raise ExperimentError('plant did not answer ~/start')
+            self._spin(node, self._executor)
+
+    def _wait_done(self, node: Any, check: Any, done: Any, executor: Any = None) -> None:
+        executor = executor or self._executor
+        self._last_progress = time.monotonic()
+        shown = time.monotonic()
+        started = time.monotonic()
+        end_stamp = self.ticks * self.ts_ns
+        stop_sent = False
+        while not done():
+            check()
+            if not self.lockstep and self.last_stamp >= end_stamp:
+                if not self.procs:
+                    break  # in-process realtime run: the recorder closes at shutdown
+                if not stop_sent:
+                    self.procs[RECORDER].send_signal(signal.SIGINT)
+                    stop_sent = True
+            now = time.monotonic()
+            if now - self._last_progress > self.stall_s + 1.0:
+                raise ExperimentError(self._stall_reason(node))
+            if self.progress and now - shown > 0.5 and now - started > 2.0:
+                shown = now
+                k = max(self.last_stamp, 0) // self.ts_ns
+                print(f'\r{self.name}: tick {k}/{self.ticks} ({100 * k / self.ticks:.0f} %)'
+                      f'  {k / (now - started):.0f} ticks/s', end='', file=sys.stderr)
+            executor.spin_once(timeout_sec=0.1)
+        if self.progress and time.monotonic() - started > 2.0:
+            print(file=sys.stderr)
+
+    def _stall_reason(self, node: Any) -> str:
+        k = max(self.last_stamp, 0) // self.ts_ns
+        silent = [topic for topic in EXPECTED_SUBSCRIBERS if node.count_publishers(topic) < 1]
+        if silent:
+            return (f'loop stalled at tick {k}: no publisher left on {", ".join(silent)}')
+        return (f'loop stalled at tick {k}: no progress for {self.stall_s + 1.0:g} s '
+                f'(see the plant log: it names the input that went silent)')
+
+    def _evaluate(self, wall: float) -> Result:
+        from servo_sim.bag.trace import read_trace
+        try:
+            trace = read_trace(self.out)
+        except ServoSimError as err:
+            raise ExperimentError(f'{self.out}: cannot read the recording: {err}') from err
+        if self.lockstep and len(trace) != self.ticks + 1:
+            raise ExperimentError(f'{self.out}: recorded {len(trace)} ticks, expected '
+                                  f'{self.ticks + 1}')
+        metrics = step_metrics(trace.t_ns, trace['reference'], trace['theta_s'])
+        (self.out / 'metrics.json').write_text(json.dumps(
+            {'preset': self.name, 'ticks': len(trace), 'wall_s': wall,
+             'metrics': metrics.as_dict()}, indent=2) + '\n')
+        return Result(self.name, self.out, len(trace), wall, metrics, trace)
+
+
+METRIC_COLUMNS = (('rise_time', 'rise s', '.3f'), ('settling_time', 'settle s', '.3f'),
+                  ('overshoot', 'overshoot %', '.2f'), ('peak', 'peak rad', '.4f'),
+                  ('peak_time', 'peak t s', '.3f'),
+                  ('steady_state_value', 'final rad', '.4f'),
+                  ('steady_state_error', 'ss error rad', '+.4f'),
+                  ('residual_error', 'residual rad', '.4f'))
+
+
+def metrics_table(results: list[Result]) -> str:
+    """Text table of the step metrics of ``results``."""
+    head = f'{"experiment":22s}' + ''.join(f'{title:>14s}' for _, title, _ in METRIC_COLUMNS)
+    lines = [head]
+    for r in results:
+        values = r.metrics.as_dict()
+        lines.append(f'{r.name:22s}' + ''.join(
+            f'{format(values[key], fmt):>14s}' for key, _, fmt in METRIC_COLUMNS))
+    return '\n'.join(lines)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='experiment', description=__doc__.split('\n')[0])
+    parser.add_argument('preset', nargs='?', help=f'preset ({", ".join(PRESETS)}) or a ROS 2 '
+                        'parameter file')
+    parser.add_argument('--all', action='store_true', help='run every preset')
+    parser.add_argument('--out', type=Path, help='bag directory (default bags/<preset>/)')
+    parser.add_argument('--duration', type=float, help='sim time to run [s]')
+    parser.add_argument('--single-process', action='store_true',
+                        help='all nodes in this process, one executor')
+    parser.add_argument('--mode', choices=('lockstep', 'realtime'),
+                        help='override the mode of every node')
+    parser.add_argument('--no-report', action='store_true',
+                        help='with --all: skip figures and the claims check')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``experiment``."""
+    args = _parser().parse_args(argv)
+    if not args.all and not args.preset:
+        _parser().error('give a preset or parameter file, or --all')
+    names = list(PRESETS) if args.all else [args.preset]
+    results: list[Result] = []
+    try:
+        for item in names:
+            name, config = load(item)
+            out = args.out if (args.out and not args.all) else Path('bags') / name
+            runner = Runner(name=name, config=config, out=out, duration=args.duration,
+                            single_process=args.single_process, mode=args.mode)
+            result = runner.run()
+            results.append(result)
+            print(f'{name}: {result.ticks} ticks in {result.wall_s:.2f} s '
+                  f'({result.ticks / result.wall_s:.0f} ticks/s) -> {result.bag}', flush=True)
+        print(metrics_table(results))
+        if args.all and not args.no_report:
+            return _report([r.bag for r in results])
+    except KeyboardInterrupt:
+        print('experiment: interrupted; every node stopped', file=sys.stderr)
+        return 130
+    except ServoSimError as err:
+        print(f'experiment: {err}', file=sys.stderr)
+        return 1
+    return 0
+
+
+def _report(bags: list[Path]) -> int:
+    try:
+        from servo_sim.cli import report
+    except ImportError:  # pragma: no cover - report lands with the recorder issue
+        return 0
+    return report.main([str(b) for b in bags])
+
+
+if __name__ == '__main__':
+    os.environ.setdefault('PYTHONUNBUFFERED', '1')
+    raise SystemExit(main())

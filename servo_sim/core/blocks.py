@@ -1,0 +1,174 @@
+"""Discrete-time blocks of the control path (SPEC §2.2), evaluated once per tick.
+
+Each block holds its parameters by schema name, validates changes with :meth:`Block.set`
+(they take effect at the next tick) and keeps its own state.  The in-process engine and the
+ROS nodes call exactly these classes, so both compute the same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+from servo_sim.params import (ENCODER, FRICTION_COMPENSATOR, LEAD_COMPENSATOR, P_CONTROLLER,
+                              STEP_REFERENCE, Value, defaults, seconds_to_ns, tick_ns, validate)
+
+
+def sign(x: float) -> float:
+    """sign(x) with sign(0) = 0."""
+    return float((x > 0.0) - (x < 0.0))
+
+
+class Block:
+    """Parameters of one node by schema name; subclasses derive their coefficients."""
+
+    node = ''
+
+    def __init__(self, params: Mapping[str, Value] | None = None) -> None:
+        self.params: dict[str, Value] = defaults(self.node)
+        for name, value in (params or {}).items():
+            self.params[name] = validate(self.node, name, value)
+        self.ts_ns = tick_ns(self.params['rate_hz'])
+        self._derive()
+
+    def set(self, name: str, value: Value) -> None:
+        """Change one parameter (ParameterError if invalid; the old value stays)."""
+        self.params[name] = validate(self.node, name, value)
+        self._derive()
+
+    def _derive(self) -> None:
+        """Recompute derived coefficients after a parameter change."""
+
+
+class Encoder(Block):
+    """Encoder on the load shaft: quantized angle and a velocity estimate.
+
+    ``counts_per_revolution`` = 0 is the ideal encoder (true angle and velocity); otherwise the
+    angle is rounded to the nearest count and the velocity is the backward difference of the
+    quantized angle over one tick (0 at the first tick).
+    """
+
+    node = ENCODER
+
+    def __init__(self, params: Mapping[str, Value] | None = None) -> None:
+        super().__init__(params)
+        self._last: float | None = None
+
+    def _derive(self) -> None:
+        n = self.params['counts_per_revolution']
+        self._quantum = 2.0 * math.pi / n if n else 0.0
+        self._ts = self.ts_ns * 1e-9
+
+    def measure(self, theta_s: float, omega_s: float) -> tuple[float, float]:
+        """Measured angle [rad] and velocity estimate [rad/s] from the true load state."""
+        q = self._quantum
+        if not q:
+            self._last = theta_s
+            return theta_s, omega_s
+        theta = q * math.floor(theta_s / q + 0.5)
+        last = self._last
+        self._last = theta
+        return theta, 0.0 if last is None else (theta - last) / self._ts
+
+
+class StepReference(Block):
+    """theta_i = 0 before ``step_time``, ``amplitude`` from the first tick t_k >= step_time."""
+
+    node = STEP_REFERENCE
+
+    def _derive(self) -> None:
+        self._step_ns = seconds_to_ns(self.params['step_time'])
+        self._amplitude = self.params['amplitude']
+
+    def value(self, t_ns: int) -> float:
+        """Reference angle [rad] at sim time ``t_ns`` [ns]."""
+        return self._amplitude if t_ns >= self._step_ns else 0.0
+
+
+class PController(Block):
+    """u_c = K_P (K_i theta_i - K_T theta_meas) [V]."""
+
+    node = P_CONTROLLER
+
+    def _derive(self) -> None:
+        p = self.params
+        self._kp, self._ki, self._kt = p['kp'], p['input_gain'], p['feedback_gain']
+
+    def command(self, reference: float, measured: float) -> float:
+        """Controller output [V] from reference and measured angle [rad]."""
+        return self._kp * (self._ki * reference - self._kt * measured)
+
+
+class LeadCompensator(Block):
+    """F(s) = (T1 s + 1) / (T2 s + 1) discretized with Tustin (s = 2/Ts (z-1)/(z+1)).
+
+    y_k = b0 x_k + b1 x_{k-1} - a1 y_{k-1}.  Disabled it passes its input and tracks it
+    (x_{k-1} = y_{k-1} = x_k, the filter's DC steady state), so enabling is bumpless.
+    """
+
+    node = LEAD_COMPENSATOR
+
+    def __init__(self, params: Mapping[str, Value] | None = None) -> None:
+        super().__init__(params)
+        self._x = 0.0
+        self._y = 0.0
+
+    def _derive(self) -> None:
+        p = self.params
+        c = 2.0 / (self.ts_ns * 1e-9)
+        den = p['t2'] * c + 1.0
+        self.b0 = (p['t1'] * c + 1.0) / den
+        self.b1 = (1.0 - p['t1'] * c) / den
+        self.a1 = (1.0 - p['t2'] * c) / den
+        self._on = p['enabled']
+
+    def update(self, x: float) -> float:
+        """Output [V] for input ``x`` [V] at this tick."""
+        y = self.b0 * x + self.b1 * self._x - self.a1 * self._y if self._on else x
+        self._x = x
+        self._y = y
+        return y
+
+
+class FrictionCompensator(Block):
+    """Adaptive Coulomb friction compensation (eqs. 9-11), forward Euler at the tick rate.
+
+    Inputs: the upstream command ``u_in`` [V] and the encoder's load velocity estimate
+    [rad/s].  With omega = I * load velocity (rotor shaft) and u_c the controller torque
+    [N*m] (``torque_estimate``: ``command`` -> u_in K_m/R_a; ``back_emf_corrected`` ->
+    (u_in - K_e omega) K_m/R_a):
+
+        a* = z - K J |omega|,  M* = a* sign(omega),  z <- z + Ts K u_c sign(omega)
+
+    and the output is u_in + M* R_a/K_m [V].  Disabled it passes u_in and freezes z.
+    """
+
+    node = FRICTION_COMPENSATOR
+
+    def __init__(self, params: Mapping[str, Value] | None = None) -> None:
+        super().__init__(params)
+        self.z = 0.0
+        self.estimate = 0.0
+
+    def _derive(self) -> None:
+        p = self.params
+        self._on = p['enabled']
+        self._k = p['adaptation_gain']
+        self._kj = p['adaptation_gain'] * p['inertia']
+        self._v2t = p['torque_constant'] / p['armature_resistance']
+        self._gear = p['gear_ratio']
+        self._ke = p['back_emf_constant'] if p['torque_estimate'] == 'back_emf_corrected' \
+            else 0.0
+        self._ts = self.ts_ns * 1e-9
+
+    def update(self, u_in: float, omega_load: float) -> float:
+        """Compensated drive command [V]."""
+        if not self._on:
+            return u_in
+        omega = omega_load * self._gear
+        s = sign(omega)
+        a_est = self.z - self._kj * abs(omega)
+        self.estimate = a_est
+        u_c = (u_in - self._ke * omega) * self._v2t
+        self.z += self._ts * self._k * u_c * s
+        return u_in + a_est * s / self._v2t

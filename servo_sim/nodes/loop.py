@@ -1,0 +1,94 @@
+"""Base class of the control-path nodes: stamped inputs in, one block call, one message out.
+
+Every loop message is a ``sensor_msgs/JointState`` stamped with its tick's sim time.  Nodes
+subscribe with ``raw=True`` and use the hand-written codec of :mod:`servo_sim.core.cdr`
+(no rclpy deserialization in the hot path).  In ``lockstep`` a node computes tick t_k once it
+holds every input stamped t_k; in ``realtime`` it computes on each trigger message with the
+latest value of the other inputs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from functools import partial
+from typing import Any
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from servo_sim.core.cdr import JointStateData, decode_joint_state, encode_joint_state
+from servo_sim.nodes.runtime import LOOP_QOS, SchemaParameters
+
+
+class TickInputs:
+    """Collects the inputs of each tick by stamp (lockstep) or keeps the latest (realtime)."""
+
+    def __init__(self, names: Sequence[str], *, lockstep: bool, trigger: str) -> None:
+        self.names = tuple(names)
+        self.lockstep = lockstep
+        self.trigger = trigger
+        self._by_stamp: dict[int, dict[str, Any]] = {}
+        self._latest: dict[str, Any] = {}
+
+    def put(self, name: str, stamp_ns: int, value: Any) -> tuple[Any, ...] | None:
+        """Store one input; return all inputs of a tick when it is complete."""
+        if not self.lockstep:
+            self._latest[name] = value
+            if name != self.trigger or len(self._latest) < len(self.names):
+                return None
+            return tuple(self._latest[n] for n in self.names)
+        if len(self.names) == 1:
+            return (value,)
+        slot = self._by_stamp.setdefault(stamp_ns, {})
+        slot[name] = value
+        if len(slot) < len(self.names):
+            return None
+        for stamp in [s for s in self._by_stamp if s <= stamp_ns]:
+            del self._by_stamp[stamp]
+        return tuple(slot[n] for n in self.names)
+
+
+class BlockNode(Node):
+    """A node around one block of :mod:`servo_sim.core.blocks`.
+
+    Subclasses set ``schema_node``, ``block_class``, ``inputs`` (topic names, the first is the
+    trigger in realtime mode) and ``output`` and implement :meth:`compute`.
+    """
+
+    schema_node = ''
+    block_class: type = object
+    inputs: tuple[str, ...] = ()
+    output = ''
+
+    def __init__(self, node_name: str | None = None, **kwargs: Any) -> None:
+        super().__init__(node_name or self.schema_node, **kwargs)
+        self.params = SchemaParameters(self, self.schema_node, on_change=self._set)
+        self.block = self.block_class(self.params.values)
+        self.joint_names = (self.params.values['joint_name'],)
+        lockstep = self.params.values['mode'] == 'lockstep'
+        self.ticks = TickInputs(self.inputs, lockstep=lockstep, trigger=self.inputs[0])
+        self.publisher = self.create_publisher(JointState, self.output, LOOP_QOS)
+        self.subscriptions_ = [
+            self.create_subscription(JointState, topic, partial(self._on_message, topic),
+                                     LOOP_QOS, raw=True)
+            for topic in self.inputs]
+
+    def _set(self, name: str, value: Any) -> None:
+        self.block.set(name, value)
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        msg = decode_joint_state(data)
+        ready = self.ticks.put(topic, msg.stamp_ns, msg)
+        if ready is None:
+            return
+        self.params.apply_pending()
+        self.publisher.publish(self.compute(msg.stamp_ns, *ready))
+
+    def compute(self, stamp_ns: int, *inputs: JointStateData) -> bytes:
+        """Return the serialized output message of the tick stamped ``stamp_ns`` [ns]."""
+        raise NotImplementedError
+
+    def command(self, stamp_ns: int, volts: float) -> bytes:
+        """Serialized command message: effort[0] = ``volts`` [V]."""
+        return encode_joint_state(stamp_ns=stamp_ns, names=self.joint_names, position=(),
+                                  effort=(volts,))

@@ -1,0 +1,237 @@
+"""``plant`` node: owns sim time, integrates the servo plant between ticks.
+
+lockstep (default): publishes ``/clock``, ``joint_states`` and ``motor_state`` for tick k and
+advances to k+1 only when ``drive_command`` stamped t_k has arrived (deterministic).  A
+command that does not arrive within ``stall_timeout`` is reported (log + diagnostics).
+
+realtime: a deadline-sleep loop in its own thread advances every Ts of wall time with the
+latest command (ZOH); late periods are caught up, not skipped, and counted as deadline
+misses.  Loop latency = wall time from publishing tick k to receiving the command stamped
+t_k.  Both modes publish ``diagnostics`` once a second.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from servo_sim.core.cdr import decode_joint_state, encode_clock, encode_joint_state
+from servo_sim.core.plant import Plant
+from servo_sim.nodes.runtime import LATEST_QOS, LOOP_QOS, SchemaParameters, main_for
+from servo_sim.params import PLANT, seconds_to_ns, tick_ns
+from rclpy.node import Node
+
+_HOUSEKEEPING_S = 0.05
+_WINDOW = 5000
+
+
+class PlantNode(Node):
+    """The plant of one joint; see the module docstring for the two modes."""
+
+    def __init__(self, node_name: str = PLANT, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.params = SchemaParameters(self, PLANT, on_change=self._set)
+        values = self.params.values
+        self.plant = Plant(values)
+        self.ts_ns = tick_ns(values['rate_hz'])
+        duration_ns = seconds_to_ns(values['duration'])
+        self.total_ticks = round(duration_ns / self.ts_ns) if duration_ns else 0
+        self.lockstep = values['mode'] == 'lockstep'
+        self.names = (values['joint_name'],)
+        self.k = 0
+        self.started = False
+        self.done = False
+        self.disturbance = 0.0
+        self.latest_command = 0.0
+        self.deadline_misses = 0
+        self.stalled = False
+        self._published_at: dict[int, int] = {}
+        self._latency_ns: deque[int] = deque(maxlen=_WINDOW)
+        self._period_ns: deque[int] = deque(maxlen=_WINDOW)
+        self._last_progress = time.monotonic()
+        self._last_diag = time.monotonic()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+
+        self.clock_pub = self.create_publisher(Clock, '/clock', LOOP_QOS)
+        self.state_pub = self.create_publisher(JointState, 'joint_states', LOOP_QOS)
+        self.motor_pub = self.create_publisher(JointState, 'motor_state', LOOP_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', LATEST_QOS)
+        self.command_sub = self.create_subscription(
+            JointState, 'drive_command', self._on_command, LOOP_QOS, raw=True)
+        self.disturbance_sub = self.create_subscription(
+            JointState, 'disturbance', self._on_disturbance, LATEST_QOS, raw=True)
+        self.start_srv = self.create_service(Trigger, '~/start', self._on_start)
+        self.timer = self.create_timer(_HOUSEKEEPING_S, self._housekeeping)
+
+    # -- parameters ----------------------------------------------------------------------
+    def _set(self, name: str, value: Any) -> None:
+        self.plant.set(name, value)
+
+    # -- publishing ----------------------------------------------------------------------
+    def _publish_state(self) -> None:
+        stamp = self.k * self.ts_ns
+        p = self.plant
+        if self.lockstep:
+            self.clock_pub.publish(encode_clock(stamp))
+        self.state_pub.publish(encode_joint_state(
+            stamp_ns=stamp, names=self.names, position=(p.theta_s,), velocity=(p.omega_s,)))
+        self.motor_pub.publish(encode_joint_state(
+            stamp_ns=stamp, names=self.names, position=(p.theta_m,), velocity=(p.omega_m,),
+            effort=(p.i,)))
+
+    def start(self) -> bool:
+        """Publish tick 0 (lockstep) or start the real-time loop; False if already started."""
+        if self.started:
+            return False
+        self.started = True
+        self._last_progress = time.monotonic()
+        self.get_logger().info(
+            f'starting {"lockstep" if self.lockstep else "realtime"} at '
+            f'{1e9 / self.ts_ns:g} Hz'
+            + (f' for {self.total_ticks} ticks' if self.total_ticks else ''))
+        if self.lockstep:
+            self._published_at[0] = time.monotonic_ns()
+            self._publish_state()
+        else:
+            self._thread = threading.Thread(target=self._realtime_loop, daemon=True)
+            self._thread.start()
+        return True
+
+    # -- callbacks -----------------------------------------------------------------------
+    def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Any:
+        response.success = self.start()
+        response.message = 'started' if response.success else 'already started'
+        return response
+
+    def _on_disturbance(self, data: bytes) -> None:
+        msg = decode_joint_state(data)
+        if msg.effort:
+            self.disturbance = msg.effort[0]
+
+    def _on_command(self, data: bytes) -> None:
+        msg = decode_joint_state(data)
+        stamp = msg.stamp_ns
+        sent = self._published_at.pop(stamp // self.ts_ns, None)
+        if sent is not None:
+            self._latency_ns.append(time.monotonic_ns() - sent)
+        if not self.lockstep:
+            self.latest_command = msg.effort[0]
+            return
+        if not self.started or self.done or stamp != self.k * self.ts_ns:
+            return
+        self.params.apply_pending()
+        self.plant.advance(msg.effort[0], self.ts_ns, self.disturbance)
+        self.k += 1
+        self._published_at[self.k] = time.monotonic_ns()
+        self._publish_state()
+        self._last_progress = time.monotonic()
+        if self.stalled:
+            self.stalled = False
+            self.get_logger().info(f'resumed at tick {self.k}')
+        if self.total_ticks and self.k >= self.total_ticks:
+            self._finish()
+
+    def _finish(self) -> None:
+        self.done = True
+        self.get_logger().info(f'finished {self.k} ticks ({self.k * self.ts_ns * 1e-9:g} s)')
+        self._publish_diagnostics()
+
+    def _housekeeping(self) -> None:
+        now = time.monotonic()
+        if not self.started:
+            if (self.params.values['autostart']
+                    and self.command_sub.get_publisher_count() > 0
+                    and self.state_pub.get_subscription_count() > 0):
+                self.start()
+            return
+        if (self.lockstep and not self.done and not self.stalled
+                and now - self._last_progress > self.params.values['stall_timeout']):
+            self.stalled = True
+            publishers = self.command_sub.get_publisher_count()
+            self.get_logger().error(
+                f'stalled at tick {self.k}: no drive_command stamped '
+                f'{self.k * self.ts_ns * 1e-9:.6f} s for '
+                f'{now - self._last_progress:.1f} s (drive_command has {publishers} '
+                f'publisher(s))')
+        if now - self._last_diag >= 1.0:
+            self._publish_diagnostics()
+
+    # -- real time -----------------------------------------------------------------------
+    def _realtime_loop(self) -> None:
+        period = self.ts_ns
+        clock = time.monotonic_ns
+        next_deadline = clock() + period
+        last = clock()
+        self._publish_state()
+        while not self._stop.is_set():
+            delay = next_deadline - clock()
+            if delay > 0:
+                time.sleep(delay * 1e-9)
+            now = clock()
+            if now - next_deadline > period:
+                self.deadline_misses += 1
+            self._period_ns.append(now - last)
+            last = now
+            self.params.apply_pending()
+            self.plant.advance(self.latest_command, period, self.disturbance)
+            self.k += 1
+            self._published_at[self.k] = clock()
+            if len(self._published_at) > _WINDOW:
+                self._published_at.pop(next(iter(self._published_at)))
+            self._publish_state()
+            next_deadline += period
+            if self.total_ticks and self.k >= self.total_ticks:
+                self.done = True
+                break
+
+    def statistics(self) -> dict[str, float]:
+        """Real-time figures: deadline misses, period and latency percentiles [us]."""
+        out: dict[str, float] = {'tick': float(self.k),
+                                 'deadline_misses': float(self.deadline_misses)}
+        for name, data in (('period', self._period_ns), ('latency', self._latency_ns)):
+            if data:
+                arr = np.fromiter(data, dtype=float) * 1e-3
+                out[f'{name}_p50_us'] = float(np.percentile(arr, 50))
+                out[f'{name}_p99_us'] = float(np.percentile(arr, 99))
+                out[f'{name}_max_us'] = float(arr.max())
+        return out
+
+    def _publish_diagnostics(self) -> None:
+        self._last_diag = time.monotonic()
+        stats = self.statistics()
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.ERROR if self.stalled else DiagnosticStatus.OK,
+            name=f'{self.get_name()}: servo loop', hardware_id=self.names[0],
+            message=('stalled: waiting for drive_command' if self.stalled
+                     else 'finished' if self.done else 'running' if self.started
+                     else 'waiting to start'))
+        status.values = [KeyValue(key='mode', value=self.params.values['mode'])] + [
+            KeyValue(key=key, value=f'{value:g}') for key, value in stats.items()]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.k * self.ts_ns, 10 ** 9)
+        self.diag_pub.publish(msg)
+
+    def destroy_node(self) -> None:
+        """Stop the real-time thread, then destroy the node."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run servo_sim plant``."""
+    return main_for(PlantNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,165 @@
+"""``recorder`` node: writes the loop's topics to a rosbag2 bag directory (MCAP, Jazzy layout).
+
+Raw subscriptions: the serialized CDR bytes go to the bag as they arrived.  Log time = the
+message's sim-time stamp (header stamp; ``/clock``'s clock); ``/parameter_events`` are logged
+at the latest tick seen, so a parameter change is recorded with its tick.  The bag embeds the
+run's full parameter file (custom_data ``servo_sim.config`` and MCAP metadata ``servo_sim``).
+SIGINT/SIGTERM close the bag properly.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+from collections.abc import Callable
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import ParameterEvent
+from rclpy.node import Node
+from rclpy.qos import qos_profile_parameter_events
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from servo_sim.bag.qos import QosProfile
+from servo_sim.bag.writer import BagWriter
+from servo_sim.errors import BagError
+from servo_sim.nodes.runtime import LATEST_QOS, LOOP_QOS, SchemaParameters, main_for
+from servo_sim.params import RECORDER
+
+#: Loop topics (relative names; /clock absolute) and their types: one message per tick each.
+LOOP_TOPICS = (
+    ('/clock', Clock, 'rosgraph_msgs/msg/Clock'),
+    ('joint_states', JointState, 'sensor_msgs/msg/JointState'),
+    ('motor_state', JointState, 'sensor_msgs/msg/JointState'),
+    ('reference', JointState, 'sensor_msgs/msg/JointState'),
+    ('measured_joint_states', JointState, 'sensor_msgs/msg/JointState'),
+    ('controller_command', JointState, 'sensor_msgs/msg/JointState'),
+    ('lead_command', JointState, 'sensor_msgs/msg/JointState'),
+    ('drive_command', JointState, 'sensor_msgs/msg/JointState'),
+)
+#: Other recorded topics (not one per tick).
+EVENT_TOPICS = (
+    ('diagnostics', DiagnosticArray, 'diagnostic_msgs/msg/DiagnosticArray', LATEST_QOS),
+    ('disturbance', JointState, 'sensor_msgs/msg/JointState', LATEST_QOS),
+    ('/parameter_events', ParameterEvent, 'rcl_interfaces/msg/ParameterEvent',
+     qos_profile_parameter_events),
+)
+
+_STAMP = struct.Struct('<iI')
+
+
+def stamp_of(data: bytes) -> int:
+    """Sim time [ns] of a serialized stamped message (header stamp / Clock, after the CDR
+    encapsulation header)."""
+    sec, nsec = _STAMP.unpack_from(data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def _profile(qos: Any) -> QosProfile:
+    return QosProfile(history=qos.history.name.lower(), depth=qos.depth,
+                      reliability=qos.reliability.name.lower(),
+                      durability=qos.durability.name.lower())
+
+
+class RecorderNode(Node):
+    """Records every loop topic; optionally stops after ``stop_after_ticks`` per topic."""
+
+    def __init__(self, node_name: str = RECORDER, *,
+                 on_complete: Callable[[], None] | None = None, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.on_complete = on_complete or self.context.try_shutdown
+        self.params = SchemaParameters(self, RECORDER)
+        values = self.params.values
+        output = values['output'] or time.strftime('bags/recording_%Y%m%d_%H%M%S',
+                                                   time.gmtime())
+        config_text = ''
+        if values['config_file']:
+            try:
+                config_text = Path(values['config_file']).read_text()
+            except OSError as err:
+                raise BagError(f'{values["config_file"]}: cannot read config_file: '
+                               f'{err.strerror}') from err
+        info = {'servo_sim.preset': values['preset'], 'servo_sim.config': config_text}
+        self.writer = BagWriter(Path(output), compression=values['compression'],
+                                custom_data=info, metadata={'servo_sim': info},
+                                overwrite=True)
+        self.stop_after = values['stop_after_ticks']
+        self.last_stamp = 0
+        self.changes: list[dict[str, Any]] = []
+        self._loop_counts: dict[int, int] = {}
+        self._subs = []
+        for topic, msg_type, type_name in LOOP_TOPICS:
+            self._subscribe(topic, msg_type, type_name, LOOP_QOS, loop=True)
+        for topic, msg_type, type_name, qos in EVENT_TOPICS:
+            self._subscribe(topic, msg_type, type_name, qos, loop=False)
+        self.get_logger().info(f'recording to {self.writer.path}')
+
+    def _subscribe(self, topic: str, msg_type: type, type_name: str, qos: Any, *,
+                   loop: bool) -> None:
+        name = self.resolve_topic_name(topic)
+        channel = self.writer.add_topic(name, type_name, offered_qos_profiles=[_profile(qos)])
+        if loop:
+            self._loop_counts[channel] = 0
+            callback = partial(self._on_loop, channel)
+        elif msg_type is ParameterEvent:
+            callback = partial(self._on_parameter_event, channel)
+        else:
+            callback = partial(self._on_stamped, channel)
+        self._subs.append(self.create_subscription(msg_type, topic, callback, qos, raw=True))
+
+    def _on_loop(self, channel: int, data: bytes) -> None:
+        stamp = stamp_of(data)
+        if stamp > self.last_stamp:
+            self.last_stamp = stamp
+        self.writer.write(channel, data, stamp)
+        self._loop_counts[channel] += 1
+        if self.stop_after and self.complete():
+            self.get_logger().info(f'recorded {self.stop_after} ticks on every loop topic')
+            self.close()
+            self.on_complete()
+
+    def _on_stamped(self, channel: int, data: bytes) -> None:
+        self.writer.write(channel, data, stamp_of(data))
+
+    def _on_parameter_event(self, channel: int, data: bytes) -> None:
+        self.writer.write(channel, data, self.last_stamp)
+        event = deserialize_message(data, ParameterEvent)
+        for parameter in event.changed_parameters:
+            self.changes.append({'stamp_ns': self.last_stamp, 'node': event.node,
+                                 'name': parameter.name})
+
+    def counts(self) -> dict[str, int]:
+        """Messages written per topic so far."""
+        return {t.name: t.message_count for t in self.writer.topics}
+
+    def complete(self) -> bool:
+        """True once every loop topic holds ``stop_after_ticks`` messages."""
+        return min(self._loop_counts.values()) >= self.stop_after
+
+    def close(self) -> None:
+        """Finish the bag (idempotent)."""
+        if not self.writer.finished:
+            if self.changes:
+                text = json.dumps(self.changes)
+                self.writer.set_custom_data('servo_sim.parameter_changes', text)
+                self.writer.add_metadata('servo_sim.parameter_changes', {'changes': text})
+            self.writer.finish()
+
+    def destroy_node(self) -> None:
+        """Close the bag, then destroy the node."""
+        self.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run servo_sim recorder``."""
+    return main_for(RecorderNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

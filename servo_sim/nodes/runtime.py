@@ -1,0 +1,161 @@
+"""The one place where servo_sim meets rclpy's executor, QoS and parameter machinery.
+
+* :func:`spin` drives nodes with rclpy's ``EventsExecutor`` through a blocking
+  ``spin_once(timeout_sec=...)`` loop: in the rclpy 7.1.6 wheels ``EventsExecutor.spin()``
+  busy-loops, ignores signals and drops inter-process messages, while ``spin_once`` works and
+  costs ~10 us per hop in one process (vs ~150-300 us for ``SingleThreadedExecutor``).
+* :class:`SchemaParameters` declares a node's parameters from :mod:`servo_sim.params` with
+  descriptors, validates every change with the schema (a refused change keeps the old value)
+  and queues accepted changes so they take effect at the node's next tick.
+* :func:`main_for` is the shared ``main()``: a bad start-up parameter exits 2 with one line.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections import deque
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from servo_sim.errors import ParameterError, ServoSimError
+from servo_sim.params import Param, Value, params_of
+
+#: QoS of every loop topic: reliable, transient-local (late joiners get the start of the
+#: run), keep-last 1000 (1 s at 1 kHz of slack for a slow subscriber).
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: QoS of latest-value inputs (disturbance) and diagnostics.
+LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+
+_ROS_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+              float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+
+SPIN_TIMEOUT_S = 0.1
+
+
+def descriptor(param: Param) -> ParameterDescriptor:
+    """ROS parameter descriptor of a schema entry (unit and range in the text fields)."""
+    unit = f' [{param.unit}]' if param.unit else ''
+    return ParameterDescriptor(
+        name=param.name, type=_ROS_TYPES[param.type],
+        description=param.description + unit,
+        additional_constraints=f'{param.allowed}{unit}', read_only=param.read_only)
+
+
+class SchemaParameters:
+    """Declares ``schema_node``'s parameters on ``node`` and validates changes.
+
+    ``values`` holds the current values; accepted run-time changes are queued and applied by
+    :meth:`apply_pending` (call it at the start of every tick) through ``on_change``.
+    """
+
+    def __init__(self, node: Node, schema_node: str,
+                 on_change: Callable[[str, Value], None] | None = None) -> None:
+        self._node = node
+        self._schema_node = schema_node
+        self._specs = params_of(schema_node)
+        self._pending: deque[tuple[str, Value]] = deque()
+        self._on_change = on_change
+        self._started = False
+        node.add_on_set_parameters_callback(self._validate)
+        for spec in self._specs.values():
+            try:
+                node.declare_parameter(spec.name, spec.default, descriptor(spec))
+            except ParameterError:
+                raise
+            except Exception as err:  # rclpy's type/value exceptions carry a long text
+                raise ParameterError(_first_line(err, spec)) from err
+        self.values: dict[str, Value] = {
+            name: node.get_parameter(name).value for name in self._specs}
+        self._pending.clear()
+        self._started = True
+
+    def _validate(self, parameters: Sequence[rclpy.Parameter]) -> SetParametersResult:
+        accepted = []
+        for parameter in parameters:
+            spec = self._specs.get(parameter.name)
+            if spec is None:
+                continue  # use_sim_time and other rclpy-owned parameters
+            try:
+                value = spec.validate(parameter.value, node=self._node.get_name())
+            except ParameterError as err:
+                if not self._started:
+                    raise
+                self._node.get_logger().error(str(err))
+                return SetParametersResult(successful=False, reason=str(err))
+            accepted.append((parameter.name, value))
+        if self._started:
+            self._pending.extend(accepted)
+        return SetParametersResult(successful=True)
+
+    def apply_pending(self) -> bool:
+        """Apply queued changes (at a tick boundary); True if any was applied."""
+        applied = False
+        while self._pending:
+            name, value = self._pending.popleft()
+            self.values[name] = value
+            if self._on_change is not None:
+                self._on_change(name, value)
+            applied = True
+        return applied
+
+
+def _first_line(err: Exception, spec: Param) -> str:
+    text = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    return f'parameter {spec.name!r}: {text}; expected {spec.allowed}'
+
+
+def make_executor() -> Any:
+    """The executor every servo_sim process uses."""
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor()
+
+
+def spin(nodes: Iterable[Node], *, until: Callable[[], bool] | None = None,
+         executor: Any = None) -> None:
+    """Run callbacks of ``nodes`` until shutdown (or ``until()`` is true).
+
+    Blocks in ``spin_once(timeout_sec=0.1)``: idle processes sleep in the middleware.
+    """
+    executor = executor or make_executor()
+    nodes = list(nodes)
+    for node in nodes:
+        executor.add_node(node)
+    context = nodes[0].context if nodes else None
+    try:
+        while (context is None or context.ok()) and not (until and until()):
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+    finally:
+        for node in nodes:
+            executor.remove_node(node)
+
+
+def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Shared ``main()``: init, build the node, spin, shut down cleanly.
+
+    A ParameterError (or another ServoSimError) at start-up prints one line and exits 2.
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        spin([node])
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ServoSimError as err:
+        print(f'error: {err}', file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,401 @@
+"""The one parameter schema of servo_sim.
+
+Every parameter of every node is declared here exactly once (name, type, default, unit, range,
+description).  The same declarations feed the ROS parameter descriptors of the nodes, the
+validation of parameter files and of ``ros2 param set``, the in-process engine's configuration
+and the README's parameter table (``python -m servo_sim.params`` prints it).
+
+Default motor values: maxon RE 40 (Ø40 mm, graphite brushes, 150 W), order number 148877,
+48 V winding, from the maxon motor catalogue data sheet (see ``config/README.md``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from servo_sim.errors import ParameterError
+
+Value = bool | int | float | str
+
+#: Node names of the loop, in tick order (the order the engine computes them in).
+PLANT = 'plant'
+ENCODER = 'encoder'
+STEP_REFERENCE = 'step_reference'
+P_CONTROLLER = 'p_controller'
+LEAD_COMPENSATOR = 'lead_compensator'
+FRICTION_COMPENSATOR = 'friction_compensator'
+EXPERIMENT = 'experiment'
+RECORDER = 'recorder'
+LOOP_NODES = (PLANT, ENCODER, STEP_REFERENCE, P_CONTROLLER, LEAD_COMPENSATOR,
+              FRICTION_COMPENSATOR)
+
+# maxon RE 40, 148877 (48 V): terminal resistance 1.16 ohm, terminal inductance 0.329 mH,
+# torque constant 60.3 mNm/A, speed constant 158 rpm/V, rotor inertia 142 gcm^2,
+# no-load current 69 mA at 7580 rpm (-> viscous equivalent 0.0603*0.069/793.8 rad/s).
+_R_A = 1.16
+_L_A = 0.329e-3
+_K_M = 60.3e-3
+_J_M = 142e-7
+_B_M = 5.2e-6
+_GEAR = 100.0
+_J_S = 1.0
+_B_S = 0.5
+_J_TOTAL = _J_M + _J_S / _GEAR ** 2
+
+
+@dataclass(frozen=True)
+class Param:
+    """Declaration of one parameter.
+
+    ``low``/``high`` bound numeric values (inclusive unless ``low_open``/``high_open``);
+    ``choices`` restricts strings; ``read_only`` parameters cannot change at run time.
+    """
+
+    name: str
+    type: type
+    default: Value
+    unit: str
+    description: str
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple[str, ...] = ()
+    read_only: bool = False
+
+    @property
+    def allowed(self) -> str:
+        """Human-readable statement of the allowed values."""
+        if self.choices:
+            return 'one of ' + ', '.join(repr(c) for c in self.choices)
+        if self.type is bool:
+            return 'true or false'
+        if self.type is str:
+            return 'a string'
+        kind = 'an integer' if self.type is int else 'a finite number'
+        if self.low is None and self.high is None:
+            return kind
+        lo = '(' if self.low_open else '['
+        hi = ')' if self.high_open else ']'
+        low = '-inf' if self.low is None else f'{self.low:g}'
+        high = 'inf' if self.high is None else f'{self.high:g}'
+        return f'{kind} in {lo}{low}, {high}{hi}'
+
+    def validate(self, value: Any, *, node: str = '') -> Value:
+        """Return ``value`` coerced to the declared type, or raise ParameterError."""
+        where = f'{node}.{self.name}' if node else self.name
+        ok = self._coerce(value)
+        if ok is None:
+            shown = 'nan' if isinstance(value, float) and math.isnan(value) else repr(value)
+            msg = f'parameter {where!r}: {shown} is not allowed; expected {self.allowed}'
+            if self.unit:
+                msg += f' [{self.unit}]'
+            raise ParameterError(msg)
+        return ok
+
+    def _coerce(self, value: Any) -> Value | None:
+        if self.type is bool:
+            return value if isinstance(value, bool) else None
+        if self.type is str:
+            if not isinstance(value, str):
+                return None
+            return value if not self.choices or value in self.choices else None
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return None
+        if self.type is int:
+            if isinstance(value, float):
+                if not value.is_integer():
+                    return None
+                value = int(value)
+        else:
+            value = float(value)
+            if not math.isfinite(value):
+                return None
+        if self.low is not None and (value < self.low or (self.low_open and value == self.low)):
+            return None
+        if self.high is not None and (value > self.high
+                                      or (self.high_open and value == self.high)):
+            return None
+        return value
+
+
+def _f(name: str, default: float, unit: str, description: str, *, low: float | None = None,
+       high: float | None = None, low_open: bool = False, read_only: bool = False) -> Param:
+    return Param(name, float, float(default), unit, description, low=low, high=high,
+                 low_open=low_open, read_only=read_only)
+
+
+def _b(name: str, default: bool, description: str) -> Param:
+    return Param(name, bool, default, '', description)
+
+
+_COMMON = (
+    _f('rate_hz', 1000.0, 'Hz', 'Fixed loop rate; the tick is Ts = round(1e9 / rate_hz) ns.',
+       low=1.0, high=100000.0, read_only=True),
+    Param('mode', str, 'lockstep', '', 'lockstep: the plant advances when the command of the '
+          'tick has arrived (deterministic); realtime: wall-clock timer with the latest '
+          'command (ZOH).', choices=('lockstep', 'realtime'), read_only=True),
+    Param('joint_name', str, 'joint1', '', 'Joint name carried in every JointState message.',
+          read_only=True),
+)
+
+_R = _f('armature_resistance', _R_A, 'ohm', 'Armature resistance R_a.', low=0.0, low_open=True)
+_KM = _f('torque_constant', _K_M, 'N*m/A', 'Motor torque constant K_m.', low=0.0, low_open=True)
+_KE = _f('back_emf_constant', _K_M, 'V*s/rad', 'Back-EMF constant K_e (= K_m for a PM motor).',
+         low=0.0)
+_GR = _f('gear_ratio', _GEAR, '1', 'Gear reduction I (motor angle / gear output angle).',
+         low=1.0)
+
+_PLANT = (
+    _R,
+    _f('armature_inductance', _L_A, 'H', 'Armature inductance L_a (0: current is algebraic).',
+       low=0.0),
+    _KM, _KE,
+    _f('rotor_inertia', _J_M, 'kg*m^2', 'Rotor inertia J_m.', low=0.0, low_open=True),
+    _f('load_inertia', _J_S, 'kg*m^2', 'Load inertia J_s on the gear output.', low=0.0),
+    _f('rotor_damping', _B_M, 'N*m*s/rad', 'Rotor viscous damping B_m.', low=0.0),
+    _f('load_damping', _B_S, 'N*m*s/rad', 'Load viscous damping B_s on the gear output.',
+       low=0.0),
+    _GR,
+    _f('load_torque', 0.0, 'N*m', 'Constant resistant moment M_r on the rotor shaft.'),
+    _f('initial_position', 0.0, 'rad', 'Initial load angle theta_s(0) = theta_g(0).',
+       read_only=True),
+    _b('saturation.enabled', False, 'Clip the drive voltage (and optionally the current).'),
+    _f('saturation.voltage_limit', 48.0, 'V', 'Drive output voltage limit (|u_a| <= limit).',
+       low=0.0, low_open=True),
+    _f('saturation.current_limit', 0.0, 'A', 'Armature current limit (0: no current limit).',
+       low=0.0),
+    Param('friction.model', str, 'none', '', 'Friction moment on the rotor shaft.',
+          choices=('none', 'lugre', 'coulomb_viscous')),
+    _f('friction.coulomb', 0.1, 'N*m', 'Coulomb friction alpha_0.', low=0.0),
+    _f('friction.stribeck', 0.05, 'N*m', 'Stribeck friction alpha_1 (static - Coulomb).',
+       low=0.0),
+    _f('friction.viscous', 1e-4, 'N*m*s/rad', 'Viscous friction alpha_2.', low=0.0),
+    _f('friction.bristle_stiffness', 1e5, 'N*m/rad', 'LuGre bristle stiffness lambda_0.',
+       low=0.0, low_open=True),
+    _f('friction.bristle_damping', 3.0, 'N*m*s/rad', 'LuGre bristle damping lambda_1.',
+       low=0.0),
+    _f('friction.stribeck_velocity', 1.0, 'rad/s', 'Stribeck velocity omega_sk (rotor).',
+       low=0.0, low_open=True),
+    _b('backlash.enabled', False, 'Kinematic backlash (play) between gear and load.'),
+    _f('backlash.half_width', 0.01, 'rad', 'Backlash half width D on the gear output (2D play).',
+       low=0.0),
+    _b('dead_zone.enabled', False, 'Dead zone of the drive input.'),
+    _f('dead_zone.half_width', 0.5, 'V', 'Drive inputs within +-half_width give zero voltage.',
+       low=0.0),
+    Param('substeps', int, 8, '1', 'Integrator sub-steps per tick (implicit midpoint).',
+          low=1, high=10000),
+    _f('duration', 0.0, 's', 'Lockstep: stop advancing after this much sim time (0: never).',
+       low=0.0),
+    _b('autostart', True, 'Start as soon as drive_command has a publisher and joint_states a '
+       'subscriber; false: wait for the ~/start service (std_srvs/Trigger).'),
+    _f('stall_timeout', 5.0, 's', 'Lockstep: warn and report a stall when the command of a '
+       'tick has not arrived after this wall time.', low=0.0, low_open=True),
+)
+
+_ENCODER = (
+    Param('counts_per_revolution', int, 0, 'counts/rev', 'Encoder resolution on the load '
+          'shaft (0: ideal encoder, true angle and velocity).', low=0, high=2 ** 31 - 1),
+)
+
+_STEP = (
+    _f('amplitude', 1.0, 'rad', 'Step amplitude theta_i after step_time (0 before).'),
+    _f('step_time', 0.5, 's', 'Time of the step; taken at the first tick t_k >= step_time.',
+       low=0.0),
+)
+
+_P = (
+    _f('kp', 10.0, 'V/V', 'Proportional gain K_P.'),
+    _f('input_gain', 4.0, 'V/rad', 'Reference angle-to-voltage constant K_i.'),
+    _f('feedback_gain', 4.0, 'V/rad', 'Measured angle-to-voltage constant K_T.'),
+)
+
+_LEAD = (
+    _b('enabled', False, 'Apply F(s) = (T1 s + 1)/(T2 s + 1); disabled passes the input.'),
+    _f('t1', 0.036, 's', 'Lead time constant T1.', low=0.0),
+    _f('t2', 0.005, 's', 'Lag time constant T2.', low=0.0, low_open=True),
+)
+
+_FRICTION_COMP = (
+    _b('enabled', False, 'Add the adaptive Coulomb friction estimate M* (eqs. 9-11).'),
+    _f('adaptation_gain', 50.0, '1/s', 'Adaptation gain K.', low=0.0),
+    _f('inertia', _J_TOTAL, 'kg*m^2', 'Inertia J referred to the rotor shaft.', low=0.0,
+       low_open=True),
+    Param('torque_estimate', str, 'command', '', 'u_c of eq. (10): command = input volts * '
+          'K_m/R_a; back_emf_corrected = (input volts - K_e*omega)*K_m/R_a, the torque the '
+          'command actually applies (Friedland & Park).',
+          choices=('command', 'back_emf_corrected')),
+    _R, _KM, _KE, _GR,
+)
+
+_EXPERIMENT = (
+    _f('duration', 3.0, 's', 'Length of the step experiment in sim time.', low=0.0,
+       low_open=True),
+)
+
+_RECORDER = (
+    Param('output', str, '', '', 'Bag directory to write (empty: bags/recording_<UTC time>).',
+          read_only=True),
+    Param('compression', str, 'zstd', '', 'MCAP chunk compression.',
+          choices=('zstd', 'lz4', 'none'), read_only=True),
+    Param('stop_after_ticks', int, 0, 'ticks', 'Close the bag and exit once every loop topic '
+          'holds this many messages (0: record until Ctrl-C).', low=0, read_only=True),
+    Param('config_file', str, '', '', 'Parameter file of the run, embedded in the bag.',
+          read_only=True),
+    Param('preset', str, '', '', 'Preset name, embedded in the bag.', read_only=True),
+)
+
+#: node name -> its parameters (the common ones first).
+SCHEMA: dict[str, tuple[Param, ...]] = {
+    PLANT: _COMMON + _PLANT,
+    ENCODER: _COMMON + _ENCODER,
+    STEP_REFERENCE: _COMMON + _STEP,
+    P_CONTROLLER: _COMMON + _P,
+    LEAD_COMPENSATOR: _COMMON + _LEAD,
+    FRICTION_COMPENSATOR: _COMMON + _FRICTION_COMP,
+    EXPERIMENT: _EXPERIMENT,
+    RECORDER: _RECORDER,
+}
+
+#: Parameters that a ``/**:`` section may set for every node.
+SHARED_NAMES = frozenset(p.name for p in _COMMON)
+
+
+def params_of(node: str) -> dict[str, Param]:
+    """Return name -> Param for ``node`` (ParameterError for an unknown node)."""
+    try:
+        return {p.name: p for p in SCHEMA[node]}
+    except KeyError as err:
+        msg = f'unknown node {node!r}; expected one of {", ".join(SCHEMA)}'
+        raise ParameterError(msg) from err
+
+
+def defaults(node: str) -> dict[str, Value]:
+    """Default values of ``node``'s parameters."""
+    return {p.name: p.default for p in SCHEMA[node]}
+
+
+def validate(node: str, name: str, value: Any) -> Value:
+    """Validate one value; ParameterError names the parameter, the value and what is allowed."""
+    spec = params_of(node).get(name)
+    if spec is None:
+        raise ParameterError(f'parameter {node}.{name!r} does not exist')
+    return spec.validate(value, node=node)
+
+
+Config = dict[str, dict[str, Value]]
+
+
+def default_config() -> Config:
+    """Every node's default parameters."""
+    return {node: defaults(node) for node in SCHEMA}
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Flatten nested YAML mappings to ROS dotted parameter names."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, Mapping):
+            out.update(flatten(value, name + '.'))
+        else:
+            out[name] = value
+    return out
+
+
+def node_key(key: str) -> str:
+    """Schema node of a parameter-file section key (``plant``, ``/plant``, ``/**/plant``)."""
+    return key.rstrip('/').rsplit('/', 1)[-1]
+
+
+def build_config(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
+                 strict: bool = True) -> Config:
+    """Defaults updated by per-node ``overrides`` (node -> name -> value), validated.
+
+    The ``'/**'`` key applies to every node that declares the name; other keys name a node,
+    also as ``/ns/node`` or ``/**/node``.  With ``strict``, names that no node declares
+    raise ParameterError.
+    """
+    config = default_config()
+    for node, values in (overrides or {}).items():
+        targets = list(SCHEMA) if node == '/**' else [node_key(node)]
+        for name, value in flatten(values).items():
+            hit = False
+            for target in targets:
+                spec = params_of(target).get(name)
+                if spec is None:
+                    continue
+                config[target][name] = spec.validate(value, node=target)
+                hit = True
+            if strict and not hit:
+                raise ParameterError(f'parameter {node}.{name!r} does not exist')
+    return config
+
+
+def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read a ROS 2 parameter file into node -> name -> value (flattened, not validated)."""
+    path = Path(path)
+    try:
+        tree = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as err:
+        raise ParameterError(f'{path}: cannot read parameter file: {err}'.splitlines()[0]) \
+            from err
+    if not isinstance(tree, Mapping):
+        raise ParameterError(f'{path}: not a ROS 2 parameter file (expected a mapping)')
+    out: dict[str, dict[str, Any]] = {}
+    for node, section in tree.items():
+        if not isinstance(section, Mapping) or 'ros__parameters' not in section:
+            raise ParameterError(f'{path}: section {node!r} has no ros__parameters')
+        values = section['ros__parameters'] or {}
+        out.setdefault(str(node), {}).update(flatten(values))
+    return out
+
+
+def load_config(path: str | Path) -> Config:
+    """Validated configuration from a ROS 2 parameter file (unset parameters: defaults)."""
+    try:
+        return build_config(load_params_file(path))
+    except ParameterError as err:
+        raise ParameterError(f'{path}: {err}') from err
+
+
+def tick_ns(rate_hz: float) -> int:
+    """Tick period Ts = round(1e9 / rate_hz) [ns]."""
+    return round(1e9 / rate_hz)
+
+
+def seconds_to_ns(seconds: float) -> int:
+    """Seconds to integer nanoseconds (rounded)."""
+    return round(seconds * 1e9)
+
+
+def markdown_table(nodes: Iterable[str] = tuple(SCHEMA)) -> str:
+    """The README's parameter table, generated from the schema."""
+    lines = ['| node | parameter | type | default | unit | allowed | description |',
+             '|---|---|---|---|---|---|---|']
+    seen_common = False
+    for node in nodes:
+        for p in SCHEMA[node]:
+            if p.name in SHARED_NAMES:
+                if seen_common:
+                    continue
+                where = 'all'
+            else:
+                where = node
+            default = str(p.default).lower() if p.type is bool else repr(p.default) \
+                if p.type is str else f'{p.default:g}'
+            ro = ' (read-only)' if p.read_only else ''
+            lines.append(f'| {where} | `{p.name}` | {p.type.__name__} | {default} | '
+                         f'{p.unit} | {p.allowed}{ro} | {p.description} |')
+        seen_common = True
+    return '\n'.join(lines)
+
+
+if __name__ == '__main__':  # pragma: no cover
+    print(markdown_table())
