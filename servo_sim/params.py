@@ -81,8 +81,8 @@ class Param:
         kind = 'an integer' if self.type is int else 'a finite number'
         if self.low is None and self.high is None:
             return kind
-        lo = '(' if self.low_open else '['
-        hi = ')' if self.high_open else ']'
+        lo = '(' if self.low_open or self.low is None else '['
+        hi = ')' if self.high_open or self.high is None else ']'
         low = '-inf' if self.low is None else f'{self.low:g}'
         high = 'inf' if self.high is None else f'{self.high:g}'
         return f'{kind} in {lo}{low}, {high}{hi}'

@@ -11,21 +11,22 @@ raises BagError with a one-line message naming the file. Pure module: no rclpy.
 from __future__ import annotations
 
 import io
+from operator import itemgetter
 from pathlib import Path
 from struct import error as StructError
 from struct import Struct
 from types import TracebackType
 from typing import (IO, Any, Callable, Dict, Iterable, Iterator, List, NamedTuple, Optional,
-                    Tuple, Type, Union)
+                    Set, Tuple, Type, Union)
 import zlib
 
+import lz4.frame
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import (Channel, Chunk, Footer, Header, McapRecord, Message, Metadata,
-                          Schema)
-from mcap.stream_reader import breakup_chunk, CRCValidationError
+from mcap.records import Channel, ChunkIndex, Footer, Header, Metadata, Schema
+from mcap.stream_reader import CRCValidationError
 import yaml
 import zstandard
 
@@ -39,12 +40,73 @@ MAGIC = b'\x89MCAP0\r\n'
 _RECORD_HEAD = Struct('<BQ')
 _FOOTER = Struct('<BQQQI')                # opcode, length, summary start, offset start, crc
 _FOOTER_LEN = _FOOTER.size
+_MESSAGE_HEAD = Struct('<HIQQ')           # channel id, sequence, log time, publish time
+_CHUNK_HEAD = Struct('<QQQII')            # start, end, uncompressed size, crc, compression len
+_U64 = Struct('<Q')
 _MESSAGE_ENCODING = 'cdr'
 _SCHEMA_ENCODINGS = ('ros2msg', 'ros2idl')
-# What a broken file can make the mcap library (and zstandard / lz4.frame) raise on parsing.
+# What a broken file can make the mcap library, zstandard or lz4.frame raise on parsing.
 _PARSE_ERRORS: Tuple[Type[BaseException], ...] = (
     McapError, CRCValidationError, StructError, ValueError, KeyError, IndexError, EOFError,
     MemoryError, OverflowError, TypeError, RuntimeError, zstandard.ZstdError)
+_ZSTD = zstandard.ZstdDecompressor()
+
+# A message inside the reader: (channel id, log time ns, data).
+_Msg = Tuple[int, int, bytes]
+
+
+def _read_record(opcode: int, body: bytes) -> Any:
+    """Parse one non-message record body with the mcap library (None if not needed)."""
+    reader = _RECORD_READERS.get(opcode)
+    return None if reader is None else reader(ReadDataStream(io.BytesIO(body)))
+
+
+_RECORD_READERS: Dict[int, Callable[[ReadDataStream], Any]] = {
+    Opcode.HEADER: Header.read, Opcode.SCHEMA: Schema.read, Opcode.CHANNEL: Channel.read,
+    Opcode.METADATA: Metadata.read, Opcode.FOOTER: Footer.read}
+
+
+def _chunk_data(body: bytes) -> bytes:
+    """Return the decompressed, CRC-checked records of a Chunk record body."""
+    _, _, size, crc, name_len = _CHUNK_HEAD.unpack_from(body, 0)
+    pos = _CHUNK_HEAD.size + name_len
+    compression = body[_CHUNK_HEAD.size:pos].decode('utf-8')
+    (length,) = _U64.unpack_from(body, pos)
+    raw = body[pos + 8:pos + 8 + length]
+    if len(raw) != length:
+        raise ValueError(f'chunk holds {len(raw)} of {length} record bytes')
+    if compression == 'zstd':
+        data = _ZSTD.decompress(raw, max_output_size=size)
+    elif compression == 'lz4':
+        data = lz4.frame.decompress(raw)
+    elif compression == '':
+        data = raw
+    else:
+        raise ValueError(f'unsupported chunk compression {compression!r}')
+    if len(data) != size:
+        raise ValueError(f'chunk decompresses to {len(data)} bytes, not {size}')
+    if crc and zlib.crc32(data) != crc:
+        raise ValueError('chunk fails its CRC check')
+    return data
+
+
+def _chunk_records(data: bytes) -> Iterator[Union[_Msg, Schema, Channel]]:
+    """Yield the messages (as _Msg tuples), schemas and channels of decompressed chunk data."""
+    pos = 0
+    size = len(data)
+    unpack_head = _RECORD_HEAD.unpack_from
+    unpack_message = _MESSAGE_HEAD.unpack_from
+    while pos < size:
+        opcode, length = unpack_head(data, pos)
+        start = pos + 9
+        pos = start + length
+        if pos > size:
+            raise ValueError('record runs past the end of its chunk')
+        if opcode == Opcode.MESSAGE:
+            channel_id, _, log_time, _ = unpack_message(data, start)
+            yield (channel_id, log_time, data[start + 22:pos])
+        elif opcode == Opcode.SCHEMA or opcode == Opcode.CHANNEL:
+            yield _read_record(opcode, data[start:pos])
 
 
 class BagMessage(NamedTuple):
@@ -90,7 +152,9 @@ class BagReader:
     """Read a rosbag2 bag directory (or one .mcap file); a context manager.
 
     Iterating yields BagMessage(topic, msgtype, log_time_ns, data). ``topics`` maps names to
-    TopicInfo (with counts); ``complete`` is False for a file that was never finished.
+    TopicInfo (with counts). ``complete`` is False for a file that was never finished,
+    ``indexed`` True when messages are read through the summary (log-time order), ``truncated``
+    True when a partly written record at the end was skipped.
     """
 
     def __init__(self, path: Union[str, Path]) -> None:
@@ -113,6 +177,7 @@ class BagReader:
 
     def _open(self) -> None:
         self.complete = False
+        self.indexed = False
         self.truncated = False
         self.profile = ''
         self.library = ''
@@ -123,6 +188,7 @@ class BagReader:
         self.start_time_ns: Optional[int] = None
         self.end_time_ns: Optional[int] = None
         self._seeking: Optional[SeekingReader] = None
+        self._chunks: Optional[List[ChunkIndex]] = None
         if self._size == 0:
             raise BagError(f'{self.path}: empty file, not an MCAP bag')
         self._file.seek(0)
@@ -158,6 +224,7 @@ class BagReader:
         if not self._summary_crc_ok():
             return False
         try:
+            self._file.seek(0)
             reader = SeekingReader(self._file, validate_crcs=True)
             summary = reader.get_summary()
             if summary is None or summary.statistics is None:
@@ -167,7 +234,7 @@ class BagReader:
         except _PARSE_ERRORS:
             return False
         self._seeking = reader
-        self.complete = True
+        self.complete = self.indexed = True
         self.profile, self.library = header.profile, header.library
         self._schemas = dict(summary.schemas)
         self._channels = dict(summary.channels)
@@ -177,53 +244,56 @@ class BagReader:
         if stats.message_count:
             self.start_time_ns = stats.message_start_time
             self.end_time_ns = stats.message_end_time
+        chunks = sorted(summary.chunk_indexes,
+                        key=lambda c: (c.message_start_time, c.chunk_start_offset))
+        # Chunks that follow each other in time can be read one by one (no merge needed).
+        if chunks and all(a.message_end_time <= b.message_start_time
+                          for a, b in zip(chunks, chunks[1:])):
+            self._chunks = chunks
         return True
 
     def _open_scanned(self, *, expect_complete: bool) -> None:
         """Scan the whole file once for header, schemas, channels, metadata and counts."""
         first = True
+        counts = self._counts
+        start = end = None
         for record in self._scan(expect_complete=expect_complete):
-            if first:
+            if record.__class__ is tuple:
+                cid, t, _ = record
+                if cid not in self._channels:
+                    raise BagError(f'{self.path}: corrupt MCAP: message on unknown channel {cid}')
+                counts[cid] += 1
+                if start is None or t < start:
+                    start = t
+                if end is None or t > end:
+                    end = t
+            elif first:
                 if not isinstance(record, Header):
                     raise BagError(f'{self.path}: corrupt MCAP: first record is not a Header')
                 self.profile, self.library = record.profile, record.library
                 first = False
-            elif isinstance(record, Message):
-                cid = record.channel_id
-                if cid not in self._channels:
-                    raise BagError(f'{self.path}: corrupt MCAP: message on unknown channel {cid}')
-                self._counts[cid] = self._counts.get(cid, 0) + 1
-                t = record.log_time
-                if self.start_time_ns is None or t < self.start_time_ns:
-                    self.start_time_ns = t
-                if self.end_time_ns is None or t > self.end_time_ns:
-                    self.end_time_ns = t
             elif isinstance(record, Schema):
                 self._schemas[record.id] = record
             elif isinstance(record, Channel):
                 self._channels[record.id] = record
-                self._counts.setdefault(record.id, 0)
+                counts.setdefault(record.id, 0)
             elif isinstance(record, Metadata):
                 self._metadata.append(record)
             elif isinstance(record, Footer):
                 self.complete = True
         if first:
             raise BagError(f'{self.path}: truncated MCAP file: no complete Header record')
+        self.start_time_ns, self.end_time_ns = start, end
 
-    def _scan(self, *, expect_complete: bool) -> Iterator[McapRecord]:
-        """Yield records (chunk contents inlined) from the start; stop at a truncated tail."""
+    def _scan(self, *, expect_complete: bool) -> Iterator[Any]:
+        """Yield records from the start (chunks opened, messages as _Msg tuples).
+
+        Stops cleanly at a truncated tail (sets ``truncated``) unless the file claims to be
+        complete (ends with the magic), where that and any unparsable record is corruption.
+        """
         f = self._file
         size = self._size
         pos = len(MAGIC)
-        parsers: Dict[int, Callable[[ReadDataStream, int], Any]] = {
-            Opcode.HEADER: lambda s, n: Header.read(s),
-            Opcode.SCHEMA: lambda s, n: Schema.read(s),
-            Opcode.CHANNEL: lambda s, n: Channel.read(s),
-            Opcode.MESSAGE: Message.read,
-            Opcode.CHUNK: lambda s, n: Chunk.read(s),
-            Opcode.METADATA: lambda s, n: Metadata.read(s),
-            Opcode.FOOTER: lambda s, n: Footer.read(s),
-        }
         while pos < size:
             f.seek(pos)
             head = f.read(9)
@@ -237,20 +307,21 @@ class BagReader:
                                    f'the end of the file')
                 self.truncated = True
                 return
-            parser = parsers.get(opcode)
-            if parser is not None:
+            if opcode in _RECORD_READERS or opcode in (Opcode.CHUNK, Opcode.MESSAGE):
                 body = f.read(length)
                 try:
-                    record = parser(ReadDataStream(io.BytesIO(body)), length)
-                    if isinstance(record, Chunk):
-                        yield from breakup_chunk(record, validate_crc=True)
-                        pos = end
-                        continue
+                    if opcode == Opcode.CHUNK:
+                        records = list(_chunk_records(_chunk_data(body)))
+                    elif opcode == Opcode.MESSAGE:
+                        channel_id, _, log_time, _ = _MESSAGE_HEAD.unpack_from(body, 0)
+                        records = [(channel_id, log_time, body[22:])]
+                    else:
+                        records = [_read_record(opcode, body)]
                 except _PARSE_ERRORS as err:
                     raise BagError(f'{self.path}: corrupt MCAP: bad {Opcode(opcode).name} record '
                                    f'at byte {pos}: {_one_line(err)}') from err
-                yield record
-                if isinstance(record, Footer):
+                yield from records
+                if opcode == Opcode.FOOTER:
                     return
             pos = end
         if expect_complete:
@@ -370,33 +441,77 @@ class BagReader:
                  end_ns: Optional[int] = None) -> Iterator[BagMessage]:
         """Yield messages (optionally of ``topics`` only, log time in [start_ns, end_ns))."""
         wanted = None if topics is None else set([topics] if isinstance(topics, str) else topics)
-        if self._seeking is not None:
-            yield from self._indexed_messages(wanted, start_ns, end_ns)
+        if self._chunks is not None:
+            yield from self._chunked_messages(wanted, start_ns, end_ns)
+        elif self._seeking is not None:
+            yield from self._merged_messages(wanted, start_ns, end_ns)
         else:
             yield from self._scanned_messages(wanted, start_ns, end_ns)
 
-    def _indexed_messages(self, wanted: Optional[set], start_ns: Optional[int],
+    def _selection(self, wanted: Optional[Set[str]]) -> Dict[int, Tuple[str, str]]:
+        """Return {channel id: (topic, type)} of the selected channels."""
+        return {cid: (c.topic, self._schemas[c.schema_id].name)
+                for cid, c in self._channels.items() if wanted is None or c.topic in wanted}
+
+    def _chunked_messages(self, wanted: Optional[Set[str]], start_ns: Optional[int],
                           end_ns: Optional[int]) -> Iterator[BagMessage]:
-        assert self._seeking is not None
-        types = {cid: self._schemas[c.schema_id].name for cid, c in self._channels.items()}
+        """Log-time order for chunks that do not overlap in time: read them one by one."""
+        assert self._chunks is not None
+        selected = self._selection(wanted)
+        ids = set(selected)
+        lo = -1 if start_ns is None else start_ns
+        hi = 2 ** 64 if end_ns is None else end_ns
+        for index in self._chunks:
+            if (index.message_end_time < lo or index.message_start_time >= hi
+                    or (index.message_index_offsets
+                        and ids.isdisjoint(index.message_index_offsets))):
+                continue
+            messages = self._read_chunk(index)
+            for cid, t, data in messages:
+                info = selected.get(cid)
+                if info is not None and lo <= t < hi:
+                    yield BagMessage(info[0], info[1], t, data)
+
+    def _read_chunk(self, index: ChunkIndex) -> List[_Msg]:
+        """Return the messages of one indexed chunk sorted by log time (stable)."""
+        pos = index.chunk_start_offset
         try:
-            for _, channel, message in self._seeking.iter_messages(
+            self._file.seek(pos)
+            record = self._file.read(index.chunk_length)
+            opcode, length = _RECORD_HEAD.unpack_from(record, 0)
+            if opcode != Opcode.CHUNK or len(record) != 9 + length:
+                raise ValueError('chunk index does not point at a chunk record')
+            messages = [r for r in _chunk_records(_chunk_data(record[9:]))
+                        if r.__class__ is tuple]
+        except _PARSE_ERRORS as err:
+            raise BagError(f'{self.path}: corrupt MCAP: bad chunk at byte {pos}: '
+                           f'{_one_line(err)}') from err
+        if any(a[1] > b[1] for a, b in zip(messages, messages[1:])):
+            messages.sort(key=itemgetter(1))
+        return messages
+
+    def _merged_messages(self, wanted: Optional[Set[str]], start_ns: Optional[int],
+                         end_ns: Optional[int]) -> Iterator[BagMessage]:
+        """Log-time order through the mcap library's merge (chunks overlap in time)."""
+        assert self._seeking is not None
+        selected = self._selection(wanted)
+        try:
+            for _, _, message in self._seeking.iter_messages(
                     topics=wanted, log_time_order=True, starting_at=start_ns,
                     ending_before=end_ns):
-                yield BagMessage(channel.topic, types[message.channel_id], message.log_time,
-                                 message.data)
+                topic, msgtype = selected[message.channel_id]
+                yield BagMessage(topic, msgtype, message.log_time, message.data)
         except _PARSE_ERRORS as err:
             raise BagError(f'{self.path}: corrupt MCAP chunk: {_one_line(err)}') from err
 
-    def _scanned_messages(self, wanted: Optional[set], start_ns: Optional[int],
+    def _scanned_messages(self, wanted: Optional[Set[str]], start_ns: Optional[int],
                           end_ns: Optional[int]) -> Iterator[BagMessage]:
-        channels = {cid: (c.topic, self._schemas[c.schema_id].name)
-                    for cid, c in self._channels.items()}
+        """File order, by scanning (unfinished files)."""
+        selected = self._selection(wanted)
+        lo = -1 if start_ns is None else start_ns
+        hi = 2 ** 64 if end_ns is None else end_ns
         for record in self._scan(expect_complete=self.complete):
-            if not isinstance(record, Message):
-                continue
-            topic, msgtype = channels[record.channel_id]
-            t = record.log_time
-            if ((wanted is None or topic in wanted) and (start_ns is None or t >= start_ns)
-                    and (end_ns is None or t < end_ns)):
-                yield BagMessage(topic, msgtype, t, record.data)
+            if record.__class__ is tuple:
+                info = selected.get(record[0])
+                if info is not None and lo <= record[1] < hi:
+                    yield BagMessage(info[0], info[1], record[1], record[2])

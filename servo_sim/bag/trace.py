@@ -46,8 +46,8 @@ def read_trace(path: str | Path, *, namespace: str | None = None) -> Trace:
                                                 and prefix != namespace.rstrip('/')):
                 continue
             data = decode_joint_state(msg.data)
-            columns.setdefault(base, {})[data.stamp_ns] = (data.position, data.velocity,
-                                                             data.effort)
+            row = (data.position, data.velocity, data.effort)
+            columns.setdefault(base, {})[data.stamp_ns] = row
     if 'joint_states' not in columns:
         raise BagError(f'{path}: no joint_states topic recorded')
     t_ns = np.array(sorted(columns['joint_states']), dtype=np.int64)

@@ -29,9 +29,11 @@ from pathlib import Path
 from typing import Any
 
 from servo_sim.core.metrics import StepInfo, step_metrics
-from servo_sim.errors import ExperimentError, ServoSimError
+import yaml
+
+from servo_sim.errors import ExperimentError, ParameterError, ServoSimError
 from servo_sim.params import (EXPERIMENT, LOOP_NODES, PLANT, RECORDER, Config, seconds_to_ns,
-                              tick_ns)
+                              tick_ns, validate)
 from servo_sim.presets import PRESETS, load, params_file_text, run_nodes
 
 #: topic -> minimum subscriptions the runner waits for (the recorder is one of them).
@@ -41,6 +43,57 @@ EXPECTED_SUBSCRIBERS = {
 }
 CONNECT_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 5.0
+
+
+@dataclass(frozen=True)
+class ScheduledChange:
+    """``--set TICK:NODE.NAME=VALUE``: set a parameter once tick TICK has been published."""
+
+    tick: int
+    node: str
+    name: str
+    value: Any
+
+    def __str__(self) -> str:
+        return f'{self.tick}:{self.node}.{self.name}={self.value}'
+
+    @classmethod
+    def parse(cls, text: str) -> 'ScheduledChange':
+        """Parse and validate ``TICK:NODE.NAME=VALUE`` (ParameterError if invalid)."""
+        try:
+            tick, rest = text.split(':', 1)
+            target, value = rest.split('=', 1)
+            node, name = target.split('.', 1)
+            parsed = yaml.safe_load(value)
+            tick_number = int(tick)
+        except ValueError as err:
+            raise ParameterError(f'--set {text!r}: expected TICK:NODE.NAME=VALUE') from err
+        return cls(tick_number, node, name, validate(node, name, parsed))
+
+
+def set_remote_parameter(node: Any, target: str, name: str, value: Any, *,
+                         spin: Any, timeout: float = 10.0) -> str:
+    """Set ``name`` on node ``target`` via its set_parameters service; '' or the reason."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    client = node.create_client(SetParameters, f'{target}/set_parameters')
+    try:
+        deadline = time.monotonic() + timeout
+        while not client.service_is_ready():
+            if time.monotonic() > deadline:
+                return f'{target}/set_parameters is not available'
+            spin()
+        request = SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()])
+        future = client.call_async(request)
+        while not future.done():
+            if time.monotonic() > deadline:
+                return f'{target} did not answer'
+            spin()
+        result = future.result().results[0]
+        return '' if result.successful else result.reason
+    finally:
+        node.destroy_client(client)
 
 
 @dataclass
@@ -97,8 +150,13 @@ class Runner:
 
     def __init__(self, *, name: str, config: Config, out: Path, duration: float | None = None,
                  single_process: bool = False, mode: str | None = None,
+                 namespace: str = '', changes: tuple[ScheduledChange, ...] = (),
                  progress: bool | None = None) -> None:
         self.name = name
+        self.namespace = '/' + namespace.strip('/') if namespace.strip('/') else ''
+        self.changes = sorted(changes, key=lambda c: c.tick)
+        self.applied: list[tuple[int, ScheduledChange]] = []
+        self._executor: Any = None
         self.out = out
         duration = config[EXPERIMENT]['duration'] if duration is None else duration
         if not duration > 0:
@@ -143,10 +201,13 @@ class Runner:
                 self.logs[name] = log
                 with open(log, 'wb') as fh:
                     self.procs[name] = subprocess.Popen(
-                        executable(name) + ['--ros-args', '--params-file', str(params)],
+                        executable(name) + self._ros_args(params),
                         stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                         preexec_fn=_pdeathsig)
-            self._connect(node, lambda: self._check_children())
+            from servo_sim.nodes.runtime import make_executor
+            self._executor = make_executor()
+            self._executor.add_node(node)
+            self._connect(node, self._check_children)
             self._start_plant(node)
             self._wait_done(node, lambda: self._check_children(done_ok=True),
                             lambda: self.procs[RECORDER].poll() is not None)
@@ -161,6 +222,13 @@ class Runner:
                 node.destroy_node()
             rclpy.try_shutdown()
         shutil.rmtree(logdir, ignore_errors=True)
+
+    def _ros_args(self, params: Path) -> list[str]:
+        args = ['--ros-args', '--params-file', str(params)]
+        if self.namespace:
+            # one /clock per graph: two namespaced graphs must not share sim time
+            args += ['-r', f'__ns:={self.namespace}', '-r', f'/clock:={self.namespace}/clock']
+        return args
 
     def _check_children(self, done_ok: bool = False) -> None:
         for name, proc in self.procs.items():
@@ -202,7 +270,7 @@ class Runner:
         from servo_sim.nodes.plant import PlantNode
         from servo_sim.nodes.recorder import RecorderNode
         from servo_sim.nodes.step_reference import StepReferenceNode
-        rclpy.init(args=['--ros-args', '--params-file', str(params)])
+        rclpy.init(args=self._ros_args(params))
         nodes: list[Any] = []
         try:
             recorder = RecorderNode(on_complete=lambda: None)
@@ -213,13 +281,12 @@ class Runner:
             monitor = self._monitor_node(rclpy)
             nodes.append(monitor)
             from servo_sim.nodes.runtime import make_executor
-            executor = make_executor()
+            self._executor = make_executor()
             for n in nodes:
-                executor.add_node(n)
-            self._connect(monitor, lambda: None, executor=executor)
+                self._executor.add_node(n)
+            self._connect(monitor, lambda: None)
             plant.start()
-            self._wait_done(monitor, lambda: None, lambda: recorder.writer.finished,
-                            executor=executor)
+            self._wait_done(monitor, lambda: None, lambda: recorder.writer.finished)
         except ServoSimError as err:
             raise ExperimentError(str(err)) from err
         finally:
@@ -232,7 +299,7 @@ class Runner:
         from sensor_msgs.msg import JointState
         from servo_sim.nodes.recorder import stamp_of
         from servo_sim.nodes.runtime import LOOP_QOS
-        node = rclpy.create_node('experiment_monitor')
+        node = rclpy.create_node('experiment_monitor', namespace=self.namespace or None)
 
         def on_state(data: bytes) -> None:
             self.last_stamp = stamp_of(data)
@@ -240,12 +307,10 @@ class Runner:
         node.create_subscription(JointState, 'joint_states', on_state, LOOP_QOS, raw=True)
         return node
 
-    def _spin(self, node: Any, executor: Any) -> None:
-        executor.spin_once(timeout_sec=0.05)
+    def _spin(self, timeout: float = 0.05) -> None:
+        self._executor.spin_once(timeout_sec=timeout)
 
-    def _connect(self, node: Any, check: Any, executor: Any = None) -> None:
-        from servo_sim.nodes.runtime import make_executor
-        executor = executor or self._own_executor(node, make_executor)
+    def _connect(self, node: Any, check: Any) -> None:
         deadline = time.monotonic() + CONNECT_TIMEOUT_S
         missing = 'nothing yet'
         while time.monotonic() < deadline:
@@ -253,18 +318,14 @@ class Runner:
             missing = self._missing_endpoints(node)
             if not missing:
                 return
-            self._spin(node, executor)
+            self._spin()
         raise ExperimentError(f'graph did not connect within {CONNECT_TIMEOUT_S:g} s: '
                               f'{missing}')
 
-    def _own_executor(self, node: Any, make: Any) -> Any:
-        if getattr(self, '_executor', None) is None:
-            self._executor = make()
-            self._executor.add_node(node)
-        return self._executor
-
     def _missing_endpoints(self, node: Any) -> str:
         for topic, subs in EXPECTED_SUBSCRIBERS.items():
+            if self.namespace and topic == '/clock':
+                topic = 'clock'  # remapped into the namespace
             pubs = node.count_publishers(topic)
             have = node.count_subscribers(topic) - (topic == 'joint_states')
             if pubs < 1 or have < subs:
@@ -273,22 +334,21 @@ class Runner:
 
     def _start_plant(self, node: Any) -> None:
         from std_srvs.srv import Trigger
-        client = node.create_client(Trigger, f'/{PLANT}/start')
+        client = node.create_client(Trigger, f'{self.namespace}/{PLANT}/start')
         deadline = time.monotonic() + CONNECT_TIMEOUT_S
         while not client.service_is_ready():
             self._check_children()
             if time.monotonic() > deadline:
                 raise ExperimentError('plant ~/start service did not appear')
-            self._spin(node, self._executor)
+            self._spin()
         future = client.call_async(Trigger.Request())
         while not future.done():
             self._check_children()
             if time.monotonic() > deadline:
                 raise ExperimentError('plant did not answer ~/start')
-            self._spin(node, self._executor)
+            self._spin()
 
-    def _wait_done(self, node: Any, check: Any, done: Any, executor: Any = None) -> None:
-        executor = executor or self._executor
+    def _wait_done(self, node: Any, check: Any, done: Any) -> None:
         self._last_progress = time.monotonic()
         shown = time.monotonic()
         started = time.monotonic()
@@ -310,9 +370,20 @@ class Runner:
                 k = max(self.last_stamp, 0) // self.ts_ns
                 print(f'\r{self.name}: tick {k}/{self.ticks} ({100 * k / self.ticks:.0f} %)'
                       f'  {k / (now - started):.0f} ticks/s', end='', file=sys.stderr)
-            executor.spin_once(timeout_sec=0.1)
+            self._apply_changes(node)
+            self._spin(0.1)
         if self.progress and time.monotonic() - started > 2.0:
             print(file=sys.stderr)
+
+    def _apply_changes(self, node: Any) -> None:
+        """Send due scheduled changes through the target node's set_parameters service."""
+        while self.changes and self.last_stamp >= self.changes[0].tick * self.ts_ns:
+            change = self.changes.pop(0)
+            reason = set_remote_parameter(node, f'{self.namespace}/{change.node}',
+                                          change.name, change.value, spin=self._spin)
+            if reason:
+                raise ExperimentError(f'--set {change}: refused: {reason}')
+            self.applied.append((self.last_stamp // self.ts_ns, change))
 
     def _stall_reason(self, node: Any) -> str:
         k = max(self.last_stamp, 0) // self.ts_ns
@@ -368,6 +439,11 @@ def _parser() -> argparse.ArgumentParser:
                         help='all nodes in this process, one executor')
     parser.add_argument('--mode', choices=('lockstep', 'realtime'),
                         help='override the mode of every node')
+    parser.add_argument('--namespace', default='', help='push the whole graph into this '
+                        'namespace (and its /clock to <ns>/clock)')
+    parser.add_argument('--set', action='append', default=[], metavar='TICK:NODE.NAME=VALUE',
+                        help='set a parameter while the loop runs, once tick TICK is reached '
+                        '(through the node\'s set_parameters service); repeatable')
     parser.add_argument('--no-report', action='store_true',
                         help='with --all: skip figures and the claims check')
     return parser
@@ -381,12 +457,16 @@ def main(argv: list[str] | None = None) -> int:
     names = list(PRESETS) if args.all else [args.preset]
     results: list[Result] = []
     try:
+        changes = tuple(ScheduledChange.parse(text) for text in args.set)
         for item in names:
             name, config = load(item)
             out = args.out if (args.out and not args.all) else Path('bags') / name
             runner = Runner(name=name, config=config, out=out, duration=args.duration,
-                            single_process=args.single_process, mode=args.mode)
+                            single_process=args.single_process, mode=args.mode,
+                            namespace=args.namespace, changes=changes)
             result = runner.run()
+            for tick, change in runner.applied:
+                print(f'{name}: set {change.node}.{change.name}={change.value} at tick {tick}')
             results.append(result)
             print(f'{name}: {result.ticks} ticks in {result.wall_s:.2f} s '
                   f'({result.ticks / result.wall_s:.0f} ticks/s) -> {result.bag}', flush=True)

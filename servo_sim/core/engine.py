@@ -117,4 +117,3 @@ def simulate(config: Config | Mapping[str, Mapping[str, Any]] | None = None, *,
             plant.advance(row[-1], ts)
     signals = {name: rows[:, j].copy() for j, name in enumerate(SIGNALS)}
     return Trace(t_ns=t_ns, signals=signals, config=config)
-

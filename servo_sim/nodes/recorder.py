@@ -20,6 +20,7 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.node import Node
+from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import qos_profile_parameter_events
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
@@ -131,7 +132,8 @@ class RecorderNode(Node):
         event = deserialize_message(data, ParameterEvent)
         for parameter in event.changed_parameters:
             self.changes.append({'stamp_ns': self.last_stamp, 'node': event.node,
-                                 'name': parameter.name})
+                                 'name': parameter.name,
+                                 'value': parameter_value_to_python(parameter.value)})
 
     def counts(self) -> dict[str, int]:
         """Messages written per topic so far."""
