@@ -219,7 +219,7 @@ _P = (
 _LEAD = (
     _b('enabled', False, 'Apply F(s) = (T1 s + 1)/(T2 s + 1); disabled passes the input.'),
     _f('t1', 0.036, 's', 'Lead time constant T1.', low=0.0),
-    _f('t2', 0.005, 's', 'Lag time constant T2.', low=0.0, low_open=True),
+    _f('t2', 0.01, 's', 'Lag time constant T2.', low=0.0, low_open=True),
 )
 
 _FRICTION_COMP = (

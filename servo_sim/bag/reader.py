@@ -254,6 +254,11 @@ class BagReader:
 
     def _open_scanned(self, *, expect_complete: bool) -> None:
         """Scan the whole file once for header, schemas, channels, metadata and counts."""
+        self._file.seek(len(MAGIC))
+        opcode = self._file.read(1)
+        if opcode and opcode[0] != Opcode.HEADER:
+            raise BagError(f'{self.path}: corrupt MCAP: first record is not a Header '
+                           f'(opcode 0x{opcode[0]:02x})')
         first = True
         counts = self._counts
         start = end = None

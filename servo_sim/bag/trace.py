@@ -30,12 +30,14 @@ SIGNAL_SOURCES = {
 LOOP_TOPIC_NAMES = frozenset(topic for topic, _ in SIGNAL_SOURCES.values())
 
 
-def read_trace(path: str | Path, *, namespace: str | None = None) -> Trace:
+def read_trace(path: str | Path, *, namespace: str | None = None,
+               strict: bool = True) -> Trace:
     """Per-tick samples of a recorded loop (one row per ``joint_states`` stamp).
 
     Topics are matched by base name (``/ns/joint_states`` -> ``joint_states``), or under
-    ``namespace`` only.  A signal whose topic is missing is NaN; a tick missing on a recorded
-    topic raises BagError.
+    ``namespace`` only.  A signal whose topic is missing is NaN.  A tick missing on a
+    recorded topic raises BagError (``strict``) or drops that tick (a real-time recording
+    whose last commands were not recorded).
     """
     columns: dict[str, dict[int, tuple[float, ...]]] = {}
     with BagReader(path) as reader:
@@ -50,7 +52,11 @@ def read_trace(path: str | Path, *, namespace: str | None = None) -> Trace:
             columns.setdefault(base, {})[data.stamp_ns] = row
     if 'joint_states' not in columns:
         raise BagError(f'{path}: no joint_states topic recorded')
-    t_ns = np.array(sorted(columns['joint_states']), dtype=np.int64)
+    stamps = set(columns['joint_states'])
+    if not strict:
+        for rows in columns.values():
+            stamps &= set(rows)
+    t_ns = np.array(sorted(stamps), dtype=np.int64)
     signals = {}
     fields = {'position': 0, 'velocity': 1, 'effort': 2}
     for name in SIGNALS:

@@ -396,7 +396,7 @@ class Runner:
     def _evaluate(self, wall: float) -> Result:
         from servo_sim.bag.trace import read_trace
         try:
-            trace = read_trace(self.out)
+            trace = read_trace(self.out, strict=self.lockstep)
         except ServoSimError as err:
             raise ExperimentError(f'{self.out}: cannot read the recording: {err}') from err
         if self.lockstep and len(trace) != self.ticks + 1:

@@ -1,0 +1,174 @@
+"""The paper's claims of SPEC §4 as pure, numeric checks on the presets' step responses.
+
+Each claim is a pure function of the runs of the presets it compares and returns a
+:class:`Claim` ``(name, passed, numbers)`` where ``numbers`` is a one-line text with the
+measured values and the threshold, ready for a ``PASS``/``FAIL`` line of the CLI.
+
+A *run* is anything with ``t_ns`` (integer sim time [ns], attribute or key) and the signals
+``reference`` and ``theta_s`` by key: the engine's :class:`~servo_sim.core.engine.Trace`, or a
+mapping of arrays decoded from a bag.  Metrics are those of
+:func:`servo_sim.core.metrics.step_metrics`.
+
+Thresholds (the reasons are with the constants below) are deliberately far from the values
+the presets give, so a claim fails only when the effect is really gone, not on a
+discretisation detail.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from servo_sim.core.metrics import StepInfo, step_metrics
+
+# --- thresholds ------------------------------------------------------------------------
+#: saturation (Fig. 3, "output delayed"): at 12 V the load speed is limited to about
+#: 12 V / (K_e I) ~ 2 rad/s, so the 1 rad step cannot reach its midpoint before ~0.25 s
+#: plus the acceleration, whereas the linear loop starts with 40 V.  0.05 s is 50 ticks,
+#: far above the tick resolution (1 ms) and well below the expected ~0.15 s.
+SATURATION_MIN_DELAY = 0.05
+#: friction (Fig. 6a, "considerable steady-state error"): the Coulomb + Stribeck band
+#: alpha_0 = 0.1 N*m needs K_m * i = 0.1 N*m, i.e. 0.1 * R_a/K_m ~ 1.9 V of controller output,
+#: i.e. ~0.05 rad of error at K_P K_T = 40 V/rad.  0.03 rad is 3 % of the step, ten times the
+#: 2 % settling band's resolution and clearly "considerable".
+FRICTION_MIN_SSE = 0.03
+#: friction_compensated (Fig. 6b, "approximately gone"): the error must drop to < 30 % of the
+#: uncompensated one (a compensator that only shaves a little off does not qualify)...
+COMPENSATED_MAX_SSE_RATIO = 0.3
+#: ... while "overshoot appears": at least 5 percentage points more than without it
+#: (the uncompensated friction loop has none; 5 points is far above rounding of the peak)...
+COMPENSATED_MIN_EXTRA_OVERSHOOT = 5.0
+#: backlash (Fig. 8a, "steady-state error"): the play 2D = 0.04 rad leaves the load anywhere
+#: within +-D = 0.02 rad of the gear; a residual of more than 0.005 rad (a quarter of D) over
+#: the last 10 % of the run is an error no encoder/tick artefact explains (ideal encoder).
+BACKLASH_MIN_RESIDUAL = 0.005
+#: backlash_compensated (Fig. 8b, "error gone"): below 0.001 rad = 5 % of D.
+BACKLASH_COMPENSATED_MAX_RESIDUAL = 0.001
+
+#: Presets the claims read.
+PRESETS = ('linear', 'saturation', 'friction', 'friction_compensated', 'backlash',
+           'backlash_compensated', 'full_kp10', 'full_kp30')
+
+
+class Claim(NamedTuple):
+    """Outcome of one claim: ``name``, ``passed`` and the measured ``numbers`` (text)."""
+
+    name: str
+    passed: bool
+    numbers: str
+
+
+def _arrays(run: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t_ns = getattr(run, 't_ns', None)
+    if t_ns is None:
+        t_ns = run['t_ns']
+    return (np.asarray(t_ns, dtype=np.int64), np.asarray(run['reference'], dtype=float),
+            np.asarray(run['theta_s'], dtype=float))
+
+
+def metrics_of(run: Any) -> StepInfo:
+    """Step metrics of a run's load angle."""
+    return step_metrics(*_arrays(run))
+
+
+def midpoint_time(run: Any) -> float:
+    """First sim time [s] from the step on at which theta_s has covered half the step.
+
+    Half the step is measured from theta_s at the step tick; NaN if it never gets there.
+    """
+    t_ns, reference, theta = _arrays(run)
+    moved = np.nonzero(reference != reference[0])[0]
+    if not moved.size:
+        return float('nan')
+    k0 = int(moved[0])
+    amplitude = reference[-1] - reference[0]
+    level = theta[k0] + 0.5 * amplitude
+    reached = np.nonzero(np.sign(amplitude) * (theta[k0:] - level) >= 0.0)[0]
+    return float(t_ns[k0 + reached[0]] * 1e-9) if reached.size else float('nan')
+
+
+def saturation_delays(linear: Any, saturation: Any) -> Claim:
+    """Fig. 3: the saturated response is delayed and decreased against the linear one."""
+    t_lin, t_sat = midpoint_time(linear), midpoint_time(saturation)
+    delay = t_sat - t_lin
+    t_ns, _, theta_lin = _arrays(linear)
+    k = int(np.argmin(np.abs(t_ns * 1e-9 - t_lin))) if np.isfinite(t_lin) else 0
+    theta_sat = _arrays(saturation)[2]
+    y_lin, y_sat = float(theta_lin[k]), float(theta_sat[min(k, len(theta_sat) - 1)])
+    passed = bool(delay > SATURATION_MIN_DELAY and y_sat < y_lin)
+    return Claim('saturation: output delayed and decreased vs linear', passed,
+                 f't50 linear {t_lin:.3f} s, saturation {t_sat:.3f} s, delay {delay:.3f} s '
+                 f'(> {SATURATION_MIN_DELAY} s); at t={t_lin:.3f} s theta_s {y_sat:.4f} rad '
+                 f'< linear {y_lin:.4f} rad')
+
+
+def friction_error(friction: StepInfo) -> Claim:
+    """Fig. 6a: friction leaves a considerable steady-state error."""
+    sse = abs(friction.steady_state_error)
+    return Claim('friction: considerable steady-state error', bool(sse > FRICTION_MIN_SSE),
+                 f'|sse| {sse:.4f} rad (> {FRICTION_MIN_SSE} rad)')
+
+
+def friction_compensation(friction: StepInfo, compensated: StepInfo) -> Claim:
+    """Fig. 6b: error approximately gone, overshoot appears, settling time increases."""
+    sse0, sse1 = abs(friction.steady_state_error), abs(compensated.steady_state_error)
+    limit = COMPENSATED_MAX_SSE_RATIO * sse0
+    os_min = friction.overshoot + COMPENSATED_MIN_EXTRA_OVERSHOOT
+    ts0, ts1 = friction.settling_time, compensated.settling_time
+    passed = bool(sse1 < limit and compensated.overshoot > os_min and ts1 > ts0)
+    return Claim('friction_compensated: sse ~gone, overshoot appears, settling longer', passed,
+                 f'|sse| {sse1:.4f} rad (< {limit:.4f} = {COMPENSATED_MAX_SSE_RATIO} x '
+                 f'{sse0:.4f}); overshoot {compensated.overshoot:.2f} % (> {os_min:.2f} %); '
+                 f'settling {ts1:.3f} s (> {ts0:.3f} s)')
+
+
+def backlash_error(backlash: StepInfo) -> Claim:
+    """Fig. 8a: backlash leaves an error."""
+    res = backlash.residual_error
+    return Claim('backlash: steady-state error', bool(res > BACKLASH_MIN_RESIDUAL),
+                 f'residual {res:.5f} rad (> {BACKLASH_MIN_RESIDUAL} rad)')
+
+
+def backlash_compensation(compensated: StepInfo) -> Claim:
+    """Fig. 8b: the lead compensator removes the backlash error."""
+    res = compensated.residual_error
+    return Claim('backlash_compensated: error gone',
+                 bool(res < BACKLASH_COMPENSATED_MAX_RESIDUAL),
+                 f'residual {res:.5f} rad (< {BACKLASH_COMPENSATED_MAX_RESIDUAL} rad)')
+
+
+def gain_shortens_settling(kp10: StepInfo, kp30: StepInfo) -> Claim:
+    """Fig. 9: with both compensators, K_P = 30 settles faster than K_P = 10."""
+    ts10, ts30 = kp10.settling_time, kp30.settling_time
+    return Claim('full: settling shorter at K_P = 30', bool(ts30 < ts10),
+                 f'settling K_P=30 {ts30:.3f} s (< K_P=10 {ts10:.3f} s)')
+
+
+#: claim -> (presets it needs, whether it takes runs (True) or StepInfo (False), function)
+CLAIMS: tuple[tuple[tuple[str, ...], bool, Callable[..., Claim]], ...] = (
+    (('linear', 'saturation'), True, saturation_delays),
+    (('friction',), False, friction_error),
+    (('friction', 'friction_compensated'), False, friction_compensation),
+    (('backlash',), False, backlash_error),
+    (('backlash_compensated',), False, backlash_compensation),
+    (('full_kp10', 'full_kp30'), False, gain_shortens_settling),
+)
+
+
+def check_claims(runs: Mapping[str, Any]) -> list[Claim]:
+    """Evaluate every claim whose presets are all in ``runs`` (preset name -> run)."""
+    infos: dict[str, StepInfo] = {}
+    out = []
+    for presets, takes_runs, func in CLAIMS:
+        if not all(p in runs for p in presets):
+            continue
+        if takes_runs:
+            out.append(func(*(runs[p] for p in presets)))
+            continue
+        for p in presets:
+            if p not in infos:
+                infos[p] = metrics_of(runs[p])
+        out.append(func(*(infos[p] for p in presets)))
+    return out

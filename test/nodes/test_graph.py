@@ -1,0 +1,234 @@
+"""The node graph (real processes) against the in-process engine, and its failure modes."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from servo_sim.bag.reader import BagReader
+from servo_sim.bag.trace import read_trace
+from servo_sim.core.engine import Change, simulate
+from servo_sim.params import defaults
+from servo_sim.presets import PRESETS
+
+from graph_support import alive, children_of, exe, run_experiment
+
+#: every tick, rad (SPEC §6: the graph reproduces the engine to 1e-9 rad)
+EXACT = 1e-9
+
+
+def _assert_equals_engine(bag: Path, changes: tuple[Change, ...] = ()) -> None:
+    recorded = read_trace(bag)
+    reference = simulate(recorded.config, ticks=len(recorded) - 1, changes=changes)
+    np.testing.assert_array_equal(recorded.t_ns, reference.t_ns)
+    for signal_name in ('theta_s', 'u_drive', 'reference', 'theta_meas', 'current'):
+        np.testing.assert_allclose(recorded[signal_name], reference[signal_name], rtol=0,
+                                   atol=EXACT, err_msg=signal_name)
+
+
+@pytest.mark.parametrize('preset', PRESETS)
+def test_separate_processes_equal_engine(preset, ros_env, tmp_path):
+    out = tmp_path / preset
+    done = run_experiment([preset, '--out', str(out), '--duration', '1.2'], ros_env)
+    assert done.returncode == 0, done.stderr
+    assert 'rise s' in done.stdout  # the metrics table was printed
+    _assert_equals_engine(out)
+    assert (out / 'metrics.json').is_file()
+
+
+@pytest.mark.parametrize('preset', PRESETS)
+def test_single_process_equals_engine(preset, ros_env, tmp_path):
+    out = tmp_path / preset
+    done = run_experiment([preset, '--out', str(out), '--single-process'], ros_env)
+    assert done.returncode == 0, done.stderr
+    _assert_equals_engine(out)
+
+
+def test_runtime_swap_equals_engine(ros_env, tmp_path):
+    """Enable the lead compensator mid-run; the engine with the same change at the tick it
+    took effect reproduces every tick."""
+    out = tmp_path / 'swap'
+    done = run_experiment(['backlash', '--out', str(out), '--duration', '1.5',
+                           '--set', '800:lead_compensator.enabled=true'], ros_env)
+    assert done.returncode == 0, done.stderr
+    recorded = read_trace(out)
+    differs = np.nonzero(recorded['u_lead'] != recorded['u_controller'])[0]
+    assert differs.size, 'the lead compensator was never enabled'
+    tick = int(differs[0])
+    assert 800 <= tick < len(recorded)
+    _assert_equals_engine(out, (Change(tick, 'lead_compensator', 'enabled', True),))
+    # and the recording is not the same as a run without the change
+    plain = simulate(recorded.config, ticks=len(recorded) - 1)
+    assert np.abs(plain['theta_s'] - recorded['theta_s']).max() > 1e-3
+    with BagReader(out) as reader:
+        assert 'lead_compensator' in reader.custom_data['servo_sim.parameter_changes']
+
+
+@pytest.mark.parametrize('node, args, name', [
+    ('lead_compensator', ['-p', 't2:=0.0'], 't2'),
+    ('plant', ['-p', 'friction.model:=magic'], 'friction.model'),
+    ('plant', ['-p', 'rotor_inertia:=-1.0'], 'rotor_inertia'),
+    ('p_controller', ['-p', 'kp:=.nan'], 'kp'),
+    ('p_controller', ['-p', 'kp:=10'], 'kp'),  # an integer where a double is declared
+    ('encoder', ['-p', 'counts_per_revolution:=-5'], 'counts_per_revolution'),
+])
+def test_bad_startup_parameter_exits_with_one_line(node, args, name, ros_env):
+    done = subprocess.run([exe(node), '--ros-args', *args], env=ros_env, capture_output=True,
+                          text=True, timeout=30)
+    assert done.returncode == 2
+    lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, done.stderr
+    assert name in lines[0] and 'Traceback' not in done.stderr
+
+
+def test_bad_parameter_file_names_the_parameter(ros_env, tmp_path):
+    params = tmp_path / 'bad.yaml'
+    params.write_text('plant:\n  ros__parameters:\n    load_inertia: -2.0\n')
+    done = run_experiment([str(params), '--out', str(tmp_path / 'bag')], ros_env, timeout=30)
+    assert done.returncode == 1
+    assert 'load_inertia' in done.stderr and '-2' in done.stderr
+    assert 'Traceback' not in done.stderr
+
+
+def test_bad_runtime_parameter_is_refused_and_node_keeps_running(ros_env):
+    import rclpy
+    from rcl_interfaces.srv import GetParameters
+
+    from servo_sim.cli.experiment import set_remote_parameter
+    from servo_sim.nodes.runtime import make_executor
+
+    proc = subprocess.Popen([exe('lead_compensator')], env=ros_env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    rclpy.init()
+    node = rclpy.create_node('test_client')
+    executor = make_executor()
+    executor.add_node(node)
+
+    def spin() -> None:
+        executor.spin_once(timeout_sec=0.05)
+    try:
+        reason = set_remote_parameter(node, '/lead_compensator', 't2', -1.0, spin=spin,
+                                      timeout=30)
+        assert 't2' in reason and '-1' in reason
+        reason = set_remote_parameter(node, '/lead_compensator', 'mode', 'realtime',
+                                      spin=spin)
+        assert 'read-only' in reason.lower() or 'read only' in reason.lower()
+        client = node.create_client(GetParameters, '/lead_compensator/get_parameters')
+        future = client.call_async(GetParameters.Request(names=['t2']))
+        while not future.done():
+            spin()
+        assert future.result().values[0].double_value == defaults('lead_compensator')['t2']
+        assert proc.poll() is None
+        assert set_remote_parameter(node, '/lead_compensator', 't2', 0.02, spin=spin) == ''
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=10)
+    assert proc.returncode == 0
+
+
+def _wait_running(runner: subprocess.Popen, bag: Path, timeout: float = 60.0) -> list[int]:
+    """Children of the runner once the recording has grown (the loop is running)."""
+    deadline = time.monotonic() + timeout
+    mcap = bag / f'{bag.name}_0.mcap'
+    while time.monotonic() < deadline:
+        if runner.poll() is not None:
+            pytest.fail(f'runner exited early: {runner.stderr.read()}')
+        if mcap.exists() and mcap.stat().st_size > 200_000:
+            return children_of(runner.pid)
+        time.sleep(0.05)  # polling an observable condition, not synchronising by sleep
+    pytest.fail('the loop never started')
+
+
+def _node_pid(children: list[int], name: str) -> int:
+    for pid in children:
+        cmdline = Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0')
+        if any(part.endswith(name.encode()) for part in cmdline[:2]):
+            return pid
+    pytest.fail(f'no {name} process among {children}')
+
+
+def test_killed_node_fails_the_run_and_leaves_nothing(ros_env, tmp_path):
+    bag = tmp_path / 'killed'
+    runner = subprocess.Popen([exe('experiment'), 'linear', '--out', str(bag),
+                               '--duration', '600'], env=ros_env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    children = _wait_running(runner, bag)
+    assert len(children) == 7
+    encoder = _node_pid(children, 'encoder')
+    killed_at = time.monotonic()
+    Path(f'/proc/{encoder}')  # exists
+    import os
+    os.kill(encoder, signal.SIGKILL)
+    _, stderr = runner.communicate(timeout=30)
+    elapsed = time.monotonic() - killed_at
+    assert runner.returncode == 1
+    assert 'encoder' in stderr and len(stderr.strip().splitlines()) == 1
+    assert elapsed < 10.0
+    assert not [pid for pid in children if alive(pid)]
+
+
+def test_stalled_node_is_reported(ros_env, tmp_path):
+    params = tmp_path / 'stall.yaml'
+    params.write_text('plant:\n  ros__parameters:\n    stall_timeout: 1.0\n')
+    bag = tmp_path / 'stall'
+    runner = subprocess.Popen([exe('experiment'), str(params), '--out', str(bag),
+                               '--duration', '600'], env=ros_env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    children = _wait_running(runner, bag)
+    lead = _node_pid(children, 'lead_compensator')
+    import os
+    os.kill(lead, signal.SIGSTOP)
+    try:
+        _, stderr = runner.communicate(timeout=30)
+    finally:
+        if alive(lead):
+            os.kill(lead, signal.SIGCONT)
+    assert runner.returncode == 1
+    assert 'stalled' in stderr
+    assert not [pid for pid in children if alive(pid)]
+
+
+def test_realtime_mode_reports_deadlines_and_latency(ros_env, tmp_path):
+    out = tmp_path / 'rt'
+    done = run_experiment(['linear', '--out', str(out), '--mode', 'realtime',
+                           '--duration', '2'], ros_env)
+    assert done.returncode == 0, done.stderr
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+    with BagReader(out) as reader:
+        diags = [deserialize_message(m.data, DiagnosticArray)
+                 for m in reader.messages() if m.topic.endswith('/diagnostics')]
+    assert diags, 'no diagnostics recorded'
+    values = {kv.key: kv.value for kv in diags[-1].status[0].values}
+    assert values['mode'] == 'realtime'
+    assert int(float(values['deadline_misses'])) >= 0
+    period = float(values['period_p50_us'])
+    assert 500.0 < period < 2000.0  # 1 kHz: the median period is about 1000 us
+    latency = float(values['latency_p50_us'])
+    assert 0.0 < latency < 100_000.0
+    recorded = read_trace(out, strict=False)
+    assert len(recorded) > 1000  # about 2001 ticks were published
+
+
+def test_two_namespaced_graphs_side_by_side(ros_env, tmp_path):
+    runs = {}
+    for ns, preset in (('/joint_a', 'friction'), ('/joint_b', 'saturation')):
+        out = tmp_path / preset
+        runs[ns] = (out, subprocess.Popen(
+            [exe('experiment'), preset, '--out', str(out), '--duration', '1.0',
+             '--namespace', ns], env=ros_env, stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True))
+    for ns, (out, proc) in runs.items():
+        _, stderr = proc.communicate(timeout=180)
+        assert proc.returncode == 0, stderr
+        with BagReader(out) as reader:
+            assert all(name.startswith(ns) or name == '/parameter_events'
+                       for name in reader.topics)
+        _assert_equals_engine(out)
