@@ -50,6 +50,9 @@ _PARSE_ERRORS: Tuple[Type[BaseException], ...] = (
     McapError, CRCValidationError, StructError, ValueError, KeyError, IndexError, EOFError,
     MemoryError, OverflowError, TypeError, RuntimeError, zstandard.ZstdError)
 _ZSTD = zstandard.ZstdDecompressor()
+_OP_MESSAGE = int(Opcode.MESSAGE)
+_OP_SCHEMA = int(Opcode.SCHEMA)
+_OP_CHANNEL = int(Opcode.CHANNEL)
 
 # A message inside the reader: (channel id, log time ns, data).
 _Msg = Tuple[int, int, bytes]
@@ -102,10 +105,10 @@ def _chunk_records(data: bytes) -> Iterator[Union[_Msg, Schema, Channel]]:
         pos = start + length
         if pos > size:
             raise ValueError('record runs past the end of its chunk')
-        if opcode == Opcode.MESSAGE:
+        if opcode == _OP_MESSAGE:
             channel_id, _, log_time, _ = unpack_message(data, start)
             yield (channel_id, log_time, data[start + 22:pos])
-        elif opcode == Opcode.SCHEMA or opcode == Opcode.CHANNEL:
+        elif opcode == _OP_SCHEMA or opcode == _OP_CHANNEL:
             yield _read_record(opcode, data[start:pos])
 
 

@@ -43,6 +43,7 @@ EXPECTED_SUBSCRIBERS = {
 }
 CONNECT_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 5.0
+DRAIN_TIMEOUT_S = 120.0
 
 
 @dataclass(frozen=True)
@@ -363,7 +364,12 @@ class Runner:
                     self.procs[RECORDER].send_signal(signal.SIGINT)
                     stop_sent = True
             now = time.monotonic()
-            if now - self._last_progress > self.stall_s + 1.0:
+            if self.last_stamp >= end_stamp:
+                # the plant is done; the recorder may still be writing its backlog
+                if now - self._last_progress > DRAIN_TIMEOUT_S:
+                    raise ExperimentError(f'the recorder did not finish within '
+                                          f'{DRAIN_TIMEOUT_S:g} s after the last tick')
+            elif now - self._last_progress > self.stall_s + 1.0:
                 raise ExperimentError(self._stall_reason(node))
             if self.progress and now - shown > 0.5 and now - started > 2.0:
                 shown = now
@@ -387,7 +393,9 @@ class Runner:
 
     def _stall_reason(self, node: Any) -> str:
         k = max(self.last_stamp, 0) // self.ts_ns
-        silent = [topic for topic in EXPECTED_SUBSCRIBERS if node.count_publishers(topic) < 1]
+        topics = [('clock' if self.namespace and t == '/clock' else t)
+                  for t in EXPECTED_SUBSCRIBERS]
+        silent = [topic for topic in topics if node.count_publishers(topic) < 1]
         if silent:
             return (f'loop stalled at tick {k}: no publisher left on {", ".join(silent)}')
         return (f'loop stalled at tick {k}: no progress for {self.stall_s + 1.0:g} s '

@@ -29,10 +29,11 @@ from servo_sim.core.metrics import StepInfo, step_metrics
 #: plus the acceleration, whereas the linear loop starts with 40 V.  0.05 s is 50 ticks,
 #: far above the tick resolution (1 ms) and well below the expected ~0.15 s.
 SATURATION_MIN_DELAY = 0.05
-#: friction (Fig. 6a, "considerable steady-state error"): the Coulomb + Stribeck band
-#: alpha_0 = 0.1 N*m needs K_m * i = 0.1 N*m, i.e. 0.1 * R_a/K_m ~ 1.9 V of controller output,
-#: i.e. ~0.05 rad of error at K_P K_T = 40 V/rad.  0.03 rad is 3 % of the step, ten times the
-#: 2 % settling band's resolution and clearly "considerable".
+#: friction (Fig. 6a, "considerable steady-state error"): the loop stops where the motor
+#: torque K_m * i no longer beats friction, alpha_0 = 0.1 N*m (static alpha_0 + alpha_1 =
+#: 0.15 N*m), i.e. (0.1..0.15) R_a/K_m = 1.9..2.9 V of controller output, i.e. 0.05..0.07 rad
+#: of error at K_P K_T = 40 V/rad.  0.03 rad (3 % of the step, beyond the 2 % settling band)
+#: is "considerable" and well below that.
 FRICTION_MIN_SSE = 0.03
 #: friction_compensated (Fig. 6b, "approximately gone"): the error must drop to < 30 % of the
 #: uncompensated one (a compensator that only shaves a little off does not qualify)...
@@ -95,7 +96,7 @@ def saturation_delays(linear: Any, saturation: Any) -> Claim:
     delay = t_sat - t_lin
     t_ns, _, theta_lin = _arrays(linear)
     k = int(np.argmin(np.abs(t_ns * 1e-9 - t_lin))) if np.isfinite(t_lin) else 0
-    theta_sat = _arrays(saturation)[2]
+    theta_sat = _arrays(saturation)[2]   # same rate and step time as the linear run
     y_lin, y_sat = float(theta_lin[k]), float(theta_sat[min(k, len(theta_sat) - 1)])
     passed = bool(delay > SATURATION_MIN_DELAY and y_sat < y_lin)
     return Claim('saturation: output delayed and decreased vs linear', passed,

@@ -29,7 +29,8 @@ from sensor_msgs.msg import JointState
 from servo_sim.bag.qos import QosProfile
 from servo_sim.bag.writer import BagWriter
 from servo_sim.errors import BagError
-from servo_sim.nodes.runtime import LATEST_QOS, LOOP_QOS, SchemaParameters, main_for
+from servo_sim.nodes.runtime import (LATEST_QOS, LOOP_QOS, RECORD_QOS, SchemaParameters,
+                                     main_for)
 from servo_sim.params import RECORDER
 
 #: Loop topics (relative names; /clock absolute) and their types: one message per tick each.
@@ -95,7 +96,7 @@ class RecorderNode(Node):
         self._loop_counts: dict[int, int] = {}
         self._subs = []
         for topic, msg_type, type_name in LOOP_TOPICS:
-            self._subscribe(topic, msg_type, type_name, LOOP_QOS, loop=True)
+            self._subscribe(topic, msg_type, type_name, RECORD_QOS, loop=True)
         for topic, msg_type, type_name, qos in EVENT_TOPICS:
             self._subscribe(topic, msg_type, type_name, qos, loop=False)
         self.get_logger().info(f'recording to {self.writer.path}')
@@ -103,7 +104,9 @@ class RecorderNode(Node):
     def _subscribe(self, topic: str, msg_type: type, type_name: str, qos: Any, *,
                    loop: bool) -> None:
         name = self.resolve_topic_name(topic)
-        channel = self.writer.add_topic(name, type_name, offered_qos_profiles=[_profile(qos)])
+        offered = LOOP_QOS if qos is RECORD_QOS else qos  # what the publishers offer
+        channel = self.writer.add_topic(name, type_name,
+                                        offered_qos_profiles=[_profile(offered)])
         if loop:
             self._loop_counts[channel] = 0
             callback = partial(self._on_loop, channel)

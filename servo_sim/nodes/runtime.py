@@ -31,6 +31,12 @@ from servo_sim.params import Param, Value, params_of
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: QoS of the recorder's loop subscriptions: compatible with LOOP_QOS, with a reader history
+#: deep enough (100 s at 1 kHz) that a recorder lagging behind the loop loses nothing (the
+#: middleware acknowledges samples into this history before the recorder takes them).
+RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100_000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: QoS of latest-value inputs (disturbance) and diagnostics.
 LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                         reliability=ReliabilityPolicy.RELIABLE,

@@ -231,3 +231,10 @@ def test_malformed_clock_raises_cdr_error():
 def test_cdr_error_is_a_value_error():
     assert issubclass(CdrError, ValueError)
     assert math.isnan(decode_joint_state(_encode(CASES['nan_inf'])).position[0])
+
+
+def test_rclpy_serialize_message_slack_is_documented():
+    """rmw_fastrtps' serialize_message pads to its size estimate; DDS payloads are exact."""
+    ours = encode_joint_state(stamp_ns=0, names=('j1',), position=(1.0,), velocity=(2.0,))
+    theirs = serialize_message(_rclpy_msg(0, '', ('j1',), (1.0,), (2.0,), ()))
+    assert (len(ours), len(theirs)) == (64, 68)

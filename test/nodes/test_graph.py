@@ -205,6 +205,8 @@ def test_realtime_mode_reports_deadlines_and_latency(ros_env, tmp_path):
     with BagReader(out) as reader:
         diags = [deserialize_message(m.data, DiagnosticArray)
                  for m in reader.messages() if m.topic.endswith('/diagnostics')]
+        counts = {name.rsplit('/', 1)[-1]: info.message_count
+                  for name, info in reader.topics.items()}
     assert diags, 'no diagnostics recorded'
     values = {kv.key: kv.value for kv in diags[-1].status[0].values}
     assert values['mode'] == 'realtime'
@@ -213,8 +215,7 @@ def test_realtime_mode_reports_deadlines_and_latency(ros_env, tmp_path):
     assert 500.0 < period < 2000.0  # 1 kHz: the median period is about 1000 us
     latency = float(values['latency_p50_us'])
     assert 0.0 < latency < 100_000.0
-    recorded = read_trace(out, strict=False)
-    assert len(recorded) > 1000  # about 2001 ticks were published
+    assert counts['joint_states'] == 2001  # the plant published every tick; none lost
 
 
 def test_two_namespaced_graphs_side_by_side(ros_env, tmp_path):

@@ -1,0 +1,350 @@
+"""Discrete blocks of the control path (servo_sim.core.blocks) against independent references."""
+import math
+
+import numpy as np
+import pytest
+
+from servo_sim.core.blocks import (Encoder, FrictionCompensator, LeadCompensator, PController,
+                                   StepReference, sign)
+from servo_sim.core.engine import Loop
+from servo_sim.errors import ParameterError
+from servo_sim.params import FRICTION_COMPENSATOR, build_config
+
+TS = 1e-3
+
+
+# --- encoder ---------------------------------------------------------------------------
+
+def test_ideal_encoder_reports_true_state_exactly():
+    enc = Encoder()
+    rng = np.random.default_rng(1)
+    for theta, omega in rng.normal(size=(50, 2)) * 3:
+        assert enc.measure(theta, omega) == (theta, omega)
+
+
+N = 4096
+Q = 2 * math.pi / N
+
+
+@pytest.mark.parametrize('theta, counts', [
+    (0.0, 0), (0.3 * Q, 0), (0.49 * Q, 0), (0.51 * Q, 1), (0.7 * Q, 1), (-0.3 * Q, 0),
+    (-0.7 * Q, -1), (10.4 * Q, 10), (10.6 * Q, 11), (-10.6 * Q, -11), (2 * math.pi, N),
+    (1.0, 652),  # 1 rad = 651.9 counts
+])
+def test_encoder_quantization_table(theta, counts):
+    enc = Encoder({'counts_per_revolution': N})
+    measured, _ = enc.measure(theta, 123.0)
+    np.testing.assert_allclose(measured, counts * Q, rtol=1e-15, atol=1e-15)
+
+
+@pytest.mark.parametrize('cpr', [16, 1000, 4096, 2 ** 20])
+def test_encoder_error_bounded_by_half_count(cpr):
+    enc = Encoder({'counts_per_revolution': cpr})
+    q = 2 * math.pi / cpr
+    for theta in np.random.default_rng(cpr).uniform(-10, 10, 200):
+        measured, _ = enc.measure(theta, 0.0)
+        assert abs(measured - theta) <= q / 2 * (1 + 1e-12)
+        np.testing.assert_allclose(measured / q, round(measured / q), rtol=0, atol=1e-6)
+
+
+def test_encoder_velocity_is_backward_difference_of_counts():
+    cpr = 2000
+    q = 2 * math.pi / cpr
+    enc = Encoder({'counts_per_revolution': cpr})
+    omega = 0.37  # rad/s, true (ignored by the quantized encoder)
+    thetas = omega * TS * np.arange(400)
+    meas = []
+    vel = []
+    for theta in thetas:
+        m, v = enc.measure(theta, omega)
+        meas.append(m)
+        vel.append(v)
+    meas, vel = np.array(meas), np.array(vel)
+    counts = np.floor(thetas / q + 0.5)
+    np.testing.assert_allclose(meas, counts * q, rtol=1e-15, atol=1e-15)
+    assert vel[0] == 0.0                     # no previous sample at the first tick
+    np.testing.assert_allclose(vel[1:], np.diff(counts) * q / TS, rtol=1e-12, atol=1e-9)
+    # a count arrives every q / (omega Ts) = 8.5 ticks: the mean rate is the true speed
+    np.testing.assert_allclose(vel[1:].mean(), omega, rtol=0.05)
+    assert set(np.round(vel[1:] / (q / TS)).astype(int)) == {0, 1}
+
+
+def test_encoder_rejects_negative_resolution():
+    with pytest.raises(ParameterError):
+        Encoder({'counts_per_revolution': -1})
+
+
+# --- step reference --------------------------------------------------------------------
+
+@pytest.mark.parametrize('step_time, t_ns, expected', [
+    (0.5, 0, 0.0), (0.5, 499_999_999, 0.0), (0.5, 500_000_000, 2.0), (0.5, 501_000_000, 2.0),
+    (0.0105, 10_000_000, 0.0), (0.0105, 10_499_999, 0.0), (0.0105, 10_500_000, 2.0),
+    (0.0105, 11_000_000, 2.0), (0.0, 0, 2.0),
+])
+def test_step_reference_value(step_time, t_ns, expected):
+    ref = StepReference({'step_time': step_time, 'amplitude': 2.0})
+    assert ref.value(t_ns) == expected
+
+
+@pytest.mark.parametrize('rate_hz, step_time, first_tick', [
+    (1000.0, 0.5, 500),
+    (1000.0, 0.0105, 11),     # not a multiple of Ts: the next tick (11 ms)
+    (1000.0, 0.0109999, 11),
+    (1000.0, 0.011, 11),
+    (3000.0, 0.001, 4),       # Ts = 333333 ns: 3 Ts = 999999 ns < 1 ms, so the 4th tick
+    (300.0, 0.01, 4),         # Ts = 3333333 ns: 3 Ts = 9999999 ns < 10 ms, so the 4th tick
+])
+def test_step_reference_at_first_tick_at_or_after_step_time(rate_hz, step_time, first_tick):
+    ts_ns = round(1e9 / rate_hz)
+    step_ns = round(step_time * 1e9)
+    expected = next(k for k in range(10 ** 6) if k * ts_ns >= step_ns)  # integer definition
+    assert expected == first_tick
+    ref = StepReference({'rate_hz': rate_hz, 'step_time': step_time, 'amplitude': -1.5})
+    values = [ref.value(k * ts_ns) for k in range(first_tick + 5)]
+    assert values == [0.0] * first_tick + [-1.5] * 5
+
+
+# --- P controller ----------------------------------------------------------------------
+
+@pytest.mark.parametrize('kp, ki, kt, ref, meas, expected', [
+    (10.0, 4.0, 4.0, 1.0, 0.0, 40.0),
+    (10.0, 4.0, 4.0, 1.0, 1.0, 0.0),
+    (10.0, 4.0, 4.0, 1.0, 0.95, 2.0),
+    (30.0, 4.0, 4.0, 0.0, 0.1, -12.0),
+    (2.0, 3.0, 5.0, 1.0, 0.5, 1.0),       # K_i != K_T: 2 * (3 - 2.5)
+    (-1.0, 1.0, 1.0, 2.0, 0.0, -2.0),
+])
+def test_p_controller_table(kp, ki, kt, ref, meas, expected):
+    ctrl = PController({'kp': kp, 'input_gain': ki, 'feedback_gain': kt})
+    np.testing.assert_allclose(ctrl.command(ref, meas), expected, rtol=1e-14, atol=1e-14)
+
+
+def test_p_controller_gain_change_takes_effect():
+    ctrl = PController()
+    ctrl.set('kp', 30.0)
+    assert ctrl.command(1.0, 0.0) == 120.0
+
+
+# --- lead compensator ------------------------------------------------------------------
+
+LEAD_SETS = [(0.036, 0.005, 1000.0), (0.036, 0.01, 1000.0), (0.01, 0.05, 1000.0),
+             (0.036, 0.01, 500.0), (0.2, 0.002, 2000.0)]
+
+
+def lead(t1, t2, rate_hz, enabled=True):
+    return LeadCompensator({'t1': t1, 't2': t2, 'rate_hz': rate_hz, 'enabled': enabled})
+
+
+def f_analog(w, t1, t2):
+    return (t1 * 1j * w + 1) / (t2 * 1j * w + 1)
+
+
+def h_discrete(block, w, ts):
+    zi = np.exp(-1j * w * ts)
+    return (block.b0 + block.b1 * zi) / (1 + block.a1 * zi)
+
+
+@pytest.mark.parametrize('t1, t2, rate_hz', LEAD_SETS)
+def test_lead_coefficients_are_tustin(t1, t2, rate_hz):
+    """Tustin maps s = (2/Ts)(z-1)/(z+1): H(e^{jwTs}) = F(j (2/Ts) tan(w Ts / 2)) exactly."""
+    ts = 1 / rate_hz
+    block = lead(t1, t2, rate_hz)
+    w = np.linspace(0.01, 0.99, 200) * math.pi / ts
+    warped = 2 / ts * np.tan(w * ts / 2)
+    np.testing.assert_allclose(h_discrete(block, w, ts), f_analog(warped, t1, t2), rtol=1e-10)
+
+
+@pytest.mark.parametrize('t1, t2, rate_hz', LEAD_SETS)
+def test_lead_frequency_response_below_nyquist_over_10(t1, t2, rate_hz):
+    """|H(e^{jwTs}) - F(jw)| <= |T1 - T2| / (1 + T2^2 w^2) (w_a - w) for w <= w_N / 10.
+
+    Bound (the Tustin warping error): H(e^{jwTs}) = F(j w_a), w_a = (2/Ts) tan(w Ts/2) >= w,
+    and |dF/dv| = |T1 - T2| / (1 + T2^2 v^2), decreasing in v, so by the mean-value theorem
+    |F(j w_a) - F(j w)| <= |T1 - T2| / (1 + T2^2 w^2) (w_a - w); w_a - w ~ w^3 Ts^2 / 12
+    (2.6 rad/s at w = 314 rad/s, Ts = 1 ms).
+    """
+    ts = 1 / rate_hz
+    block = lead(t1, t2, rate_hz)
+    w = np.linspace(0.1, math.pi / ts / 10, 300)
+    bound = abs(t1 - t2) / (1 + (t2 * w) ** 2) * (2 / ts * np.tan(w * ts / 2) - w)
+    err = np.abs(h_discrete(block, w, ts) - f_analog(w, t1, t2))
+    assert np.all(err <= bound * (1 + 1e-9) + 1e-14)
+    # and the bound itself is small against |F| there (the discretisation is faithful)
+    assert np.all(bound / np.abs(f_analog(w, t1, t2)) < 0.02)
+
+
+@pytest.mark.parametrize('t1, t2, rate_hz', LEAD_SETS)
+@pytest.mark.parametrize('fraction', [0.002, 0.02, 0.1])
+def test_lead_filters_sinusoids_like_tustin_of_f(t1, t2, rate_hz, fraction):
+    """Feeding cos(w k Ts): after the transient, y_k = Re(F(j w_a) e^{j w k Ts})."""
+    ts = 1 / rate_hz
+    w = fraction * math.pi / ts
+    block = lead(t1, t2, rate_hz)
+    k = np.arange(6000)
+    x = np.cos(w * k * ts)
+    y = np.array([block.update(v) for v in x])
+    gain = f_analog(2 / ts * math.tan(w * ts / 2), t1, t2)
+    expected = np.real(gain * np.exp(1j * w * k * ts))
+    # transient decays as |a1|^k = |(1 - 2T2/Ts)/(1 + 2T2/Ts)|^k (<= 0.95^k here)
+    np.testing.assert_allclose(y[-1000:], expected[-1000:], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize('t1, t2, rate_hz', LEAD_SETS)
+def test_lead_dc_gain_is_one(t1, t2, rate_hz):
+    block = lead(t1, t2, rate_hz)
+    # exact in real arithmetic (b0 + b1 = 1 + a1 = 2 / (2 T2/Ts + 1)); in floating point the
+    # sum b0 + b1 cancels, so allow a few ulps of |b0| + |b1| relative to 1 + a1
+    ulps = 4 * np.finfo(float).eps * (abs(block.b0) + abs(block.b1)) / abs(1 + block.a1)
+    np.testing.assert_allclose((block.b0 + block.b1) / (1 + block.a1), 1.0, rtol=0, atol=ulps)
+    for _ in range(5000):
+        y = block.update(2.5)
+    np.testing.assert_allclose(y, 2.5, rtol=1e-13)
+
+
+def test_lead_step_response_first_sample_is_tustin_b0():
+    """From rest, a unit step gives y_0 = b0 = (2T1/Ts + 1)/(2T2/Ts + 1)."""
+    block = lead(0.036, 0.01, 1000.0)
+    np.testing.assert_allclose(block.update(1.0), (72 + 1) / (20 + 1), rtol=1e-14)
+
+
+def test_disabled_lead_passes_input_unchanged():
+    block = lead(0.036, 0.01, 1000.0, enabled=False)
+    xs = np.random.default_rng(3).normal(size=500) * 10
+    assert [block.update(x) for x in xs] == list(xs)
+
+
+def test_enabling_lead_mid_run_is_bumpless():
+    block = lead(0.036, 0.01, 1000.0, enabled=False)
+    for x in np.linspace(-3, 4.2, 100):
+        block.update(x)
+    block.set('enabled', True)
+    outputs = [block.update(4.2) for _ in range(50)]
+    assert outputs[0] == pytest.approx(4.2, rel=0, abs=1e-14)   # first enabled output = input
+    np.testing.assert_allclose(outputs, 4.2, rtol=0, atol=1e-13)
+    # the filter then acts on changes only: a step of 1 V gives b0 V at once
+    np.testing.assert_allclose(block.update(5.2) - 4.2, block.b0, rtol=1e-13)
+
+
+def test_disabling_lead_mid_run_passes_input_at_once():
+    block = lead(0.036, 0.01, 1000.0)
+    for x in np.sin(np.arange(100)):
+        block.update(x)
+    block.set('enabled', False)
+    assert block.update(0.123) == 0.123
+
+
+@pytest.mark.parametrize('value', [0.0, -0.01, float('nan')])
+def test_lead_rejects_non_positive_t2(value):
+    block = lead(0.036, 0.01, 1000.0)
+    with pytest.raises(ParameterError, match='t2'):
+        block.set('t2', value)
+    assert block.params['t2'] == 0.01      # the old value stays
+
+
+# --- friction compensator: one-step arithmetic -----------------------------------------
+
+def test_sign_with_zero():
+    assert (sign(2.0), sign(-1e-300), sign(0.0), sign(-0.0)) == (1.0, -1.0, 0.0, 0.0)
+
+
+R_A, K_M, K_E, GEAR = 1.16, 60.3e-3, 60.3e-3, 100.0
+
+
+@pytest.mark.parametrize('variant', ['command', 'back_emf_corrected'])
+@pytest.mark.parametrize('u_in, omega_load, z0', [
+    (5.0, 2.0, 0.08), (5.0, -2.0, 0.08), (-3.0, 0.5, 0.2), (1.0, 0.0, 0.1), (0.0, 1e-3, 0.0),
+])
+def test_friction_compensator_one_tick(variant, u_in, omega_load, z0):
+    """Eqs. (9)-(11) with omega = I * load velocity, u_c in N*m, output in V."""
+    k_gain, inertia = 50.0, 2e-4
+    fc = FrictionCompensator({'enabled': True, 'adaptation_gain': k_gain, 'inertia': inertia,
+                              'torque_estimate': variant})
+    fc.z = z0
+    omega = GEAR * omega_load
+    s = np.sign(omega)
+    a_est = z0 - k_gain * inertia * abs(omega)
+    volts = u_in - (K_E * omega if variant == 'back_emf_corrected' else 0.0)
+    u_c = volts * K_M / R_A
+    out = fc.update(u_in, omega_load)
+    np.testing.assert_allclose(out, u_in + a_est * s * R_A / K_M, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(fc.estimate, a_est, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(fc.z, z0 + TS * k_gain * u_c * s, rtol=1e-13, atol=1e-15)
+
+
+def test_disabled_friction_compensator_passes_and_freezes():
+    fc = FrictionCompensator({'enabled': False})
+    fc.z = 0.05
+    for u, w in np.random.default_rng(5).normal(size=(100, 2)):
+        assert fc.update(u, w) == u
+    assert fc.z == 0.05
+
+
+# --- friction compensator in the loop: Friedland & Park --------------------------------
+
+A_COULOMB = 0.1   # N*m, the only friction of the plant
+
+
+def friedland_park_run(variant, inductance, seconds=1.0):
+    """Closed loop (P, K_P K_i = 40 V/rad, 1 rad step at t = 0) on a plant whose only
+    friction is Coulomb a = 0.1 N*m (no viscous friction, no damping).
+
+    Returns per tick: estimate a*, rotor speed estimate omega = I * encoder velocity, config.
+    """
+    config = build_config({
+        'plant': {'friction.model': 'coulomb_viscous', 'friction.coulomb': A_COULOMB,
+                  'friction.viscous': 0.0, 'rotor_damping': 0.0, 'load_damping': 0.0,
+                  'armature_inductance': inductance},
+        'step_reference': {'step_time': 0.0, 'amplitude': 1.0},
+        'friction_compensator': {'enabled': True, 'adaptation_gain': 50.0,
+                                 'torque_estimate': variant}})
+    # the compensator's J must be the plant's (default schema value is computed so)
+    p = config['plant']
+    np.testing.assert_allclose(config[FRICTION_COMPENSATOR]['inertia'],
+                               p['rotor_inertia'] + p['load_inertia'] / p['gear_ratio'] ** 2,
+                               rtol=1e-15)
+    loop = Loop(config)
+    comp = loop.blocks[FRICTION_COMPENSATOR]
+    n = round(seconds / TS)
+    est, omega = np.empty(n + 1), np.empty(n + 1)
+    for k in range(n + 1):
+        row = loop.tick(k * loop.ts_ns)
+        est[k] = comp.estimate
+        omega[k] = row[7] * p['gear_ratio']
+        if k < n:
+            loop.plant.advance(row[-1])
+    return est, omega, config
+
+
+@pytest.mark.parametrize('inductance', [0.0, 0.329e-3])
+def test_back_emf_corrected_estimate_converges_to_coulomb_friction(inductance):
+    """F&P: with u_c the torque the motor really applies, e = a - a* obeys de/dt = -K e
+    while sign(omega) != 0, so a* -> a (K = 50/s: time constant 20 ms)."""
+    est, omega, _ = friedland_park_run('back_emf_corrected', inductance)
+    assert np.all(omega[1:] > 0)            # the rotor moves forward the whole run
+    err = np.abs(est - A_COULOMB)
+    assert err[100:].max() < 0.005          # within 5 % of a from 0.1 s on (measured 3.5 %)
+    assert err[-1] < 1e-5                   # and 1e-4 of a after 1 s (measured ~1.2e-6)
+
+
+@pytest.mark.parametrize('inductance', [0.0, 0.329e-3])
+def test_command_estimate_is_biased_by_back_emf(inductance):
+    """F&P with u_c = command * K_m/R_a: the motor applies (u - K_e w) K_m/R_a, so the
+    estimator attributes the back-EMF torque to friction.  Discretely, while sign(w) is
+    constant, e = a* - a follows e_{k+1} = e_k + Ts K (c |w_k| - e_k), c = K_m K_e / R_a:
+    a* -> a + c |w| instead of a."""
+    est, omega, config = friedland_park_run('command', inductance)
+    p = config['plant']
+    c = p['torque_constant'] * p['back_emf_constant'] / p['armature_resistance']
+    err = est - A_COULOMB
+    assert np.abs(err).max() > 1.0          # 10 x a: grossly biased (measured 3.2 N*m)
+    # predicted bias over the first stretch of constant sign (from the second tick on)
+    s = np.sign(omega)
+    end = 2 + int(np.argmax(s[2:] != s[2]))
+    assert end > 100
+    pred = [err[2]]
+    for k in range(2, end - 1):
+        pred.append(pred[-1] + TS * 50.0 * (c * abs(omega[k]) - pred[-1]))
+    np.testing.assert_allclose(err[2:end], pred, rtol=0, atol=0.02 * np.abs(err).max())
+    # and against the corrected variant over the same first 0.2 s
+    good, _, _ = friedland_park_run('back_emf_corrected', inductance, seconds=0.2)
+    assert np.abs(good[100:] - A_COULOMB).max() < 0.005 < 0.3 < np.abs(err[100:200]).min()

@@ -1,0 +1,230 @@
+"""Parameter schema (servo_sim.params) against SPEC §3's table, validation and file loading."""
+import math
+from pathlib import Path
+
+import pytest
+
+from servo_sim import params as P
+from servo_sim.errors import ParameterError
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / 'config'
+
+# SPEC §3, verbatim
+COMMON = {'rate_hz', 'mode', 'joint_name'}
+SPEC_TABLE = {
+    'plant': {'armature_resistance', 'armature_inductance', 'torque_constant',
+              'back_emf_constant', 'rotor_inertia', 'load_inertia', 'rotor_damping',
+              'load_damping', 'gear_ratio', 'load_torque', 'initial_position',
+              'saturation.enabled', 'saturation.voltage_limit', 'saturation.current_limit',
+              'friction.model', 'friction.coulomb', 'friction.stribeck', 'friction.viscous',
+              'friction.bristle_stiffness', 'friction.bristle_damping',
+              'friction.stribeck_velocity', 'backlash.enabled', 'backlash.half_width',
+              'dead_zone.enabled', 'dead_zone.half_width'},
+    'encoder': {'counts_per_revolution'},
+    'step_reference': {'amplitude', 'step_time'},
+    'p_controller': {'kp', 'input_gain', 'feedback_gain'},
+    'lead_compensator': {'enabled', 't1', 't2'},
+    'friction_compensator': {'enabled', 'adaptation_gain', 'inertia'},
+}
+
+
+@pytest.mark.parametrize('node', sorted(SPEC_TABLE))
+def test_every_spec_parameter_exists_with_its_exact_name(node):
+    names = set(P.params_of(node))
+    missing = (SPEC_TABLE[node] | COMMON) - names
+    assert not missing, f'{node} lacks {sorted(missing)}'
+
+
+@pytest.mark.parametrize('node', sorted(SPEC_TABLE))
+def test_every_parameter_has_a_descriptor(node):
+    for spec in P.params_of(node).values():
+        assert spec.description.strip(), spec.name
+        assert spec.type in (bool, int, float, str)
+        assert isinstance(spec.default, spec.type), spec.name
+        if spec.type in (int, float):
+            assert spec.unit, f'{node}.{spec.name} has no unit'
+        spec.validate(spec.default, node=node)   # the default is allowed
+
+
+@pytest.mark.parametrize('node, name, value', [
+    ('plant', 'rate_hz', 1000.0), ('plant', 'mode', 'lockstep'),
+    ('encoder', 'counts_per_revolution', 0), ('step_reference', 'amplitude', 1.0),
+    ('plant', 'friction.model', 'none'), ('plant', 'saturation.enabled', False),
+    ('plant', 'backlash.enabled', False), ('plant', 'dead_zone.enabled', False),
+    ('lead_compensator', 'enabled', False), ('friction_compensator', 'enabled', False),
+])
+def test_spec_defaults(node, name, value):
+    assert P.defaults(node)[name] == value
+
+
+def test_motor_defaults_are_physical():
+    d = P.defaults('plant')
+    assert d['back_emf_constant'] == d['torque_constant']     # PM motor, SI units
+    assert 20 <= d['gear_ratio'] <= 200                       # the paper's range
+    # the compensator's J defaults to the plant's J referred to the rotor (eq. 1)
+    j = d['rotor_inertia'] + d['load_inertia'] / d['gear_ratio'] ** 2
+    assert P.defaults('friction_compensator')['inertia'] == pytest.approx(j, rel=1e-12)
+    for name in ('armature_resistance', 'torque_constant', 'gear_ratio'):
+        assert P.defaults('friction_compensator')[name] == d[name]
+
+
+# (node, name, bad value, text the message must contain: parameter, value, allowed range)
+INVALID = [
+    ('plant', 'rotor_inertia', -1.0, ['rotor_inertia', '-1.0', '(0, inf)']),
+    ('plant', 'load_inertia', -0.5, ['load_inertia', '-0.5', '[0, inf)']),
+    ('friction_compensator', 'inertia', -1e-4, ['inertia', '-0.0001', '(0, inf)']),
+    ('lead_compensator', 't2', 0.0, ['t2', '0.0', '(0, inf)']),
+    ('lead_compensator', 't2', -0.01, ['t2', '-0.01', '(0, inf)']),
+    ('p_controller', 'kp', math.nan, ['kp', 'nan', 'finite']),
+    ('p_controller', 'kp', math.inf, ['kp', 'inf', 'finite']),
+    ('plant', 'friction.model', 'stribeck', ['friction.model', "'stribeck'", "'lugre'",
+                                             "'coulomb_viscous'", "'none'"]),
+    ('plant', 'mode', 'fast', ['mode', "'fast'", "'lockstep'", "'realtime'"]),
+    ('p_controller', 'kp', 'ten', ['kp', "'ten'", 'number']),
+    ('p_controller', 'kp', True, ['kp', 'True', 'number']),
+    ('plant', 'saturation.enabled', 1, ['saturation.enabled', '1', 'true or false']),
+    ('plant', 'saturation.enabled', 'yes', ['saturation.enabled', "'yes'", 'true or false']),
+    ('encoder', 'counts_per_revolution', -1, ['counts_per_revolution', '-1', 'integer']),
+    ('encoder', 'counts_per_revolution', 1.5, ['counts_per_revolution', '1.5', 'integer']),
+    ('plant', 'gear_ratio', 0.5, ['gear_ratio', '0.5', '[1, inf)']),
+    ('plant', 'armature_resistance', 0.0, ['armature_resistance', '0.0', '(0, inf)']),
+    ('plant', 'friction.bristle_stiffness', 0.0, ['bristle_stiffness', '(0, inf)']),
+    ('plant', 'saturation.voltage_limit', -12.0, ['voltage_limit', '-12.0', '(0, inf)']),
+    ('plant', 'substeps', 0, ['substeps', '0', 'integer']),
+    ('step_reference', 'step_time', -0.1, ['step_time', '-0.1', '[0, inf)']),
+    ('plant', 'rate_hz', 0.0, ['rate_hz', '0.0']),
+    ('plant', 'joint_name', 3, ['joint_name', '3', 'string']),
+]
+
+
+@pytest.mark.parametrize('node, name, value, fragments', INVALID)
+def test_invalid_value_raises_parameter_error_naming_it(node, name, value, fragments):
+    with pytest.raises(ParameterError) as info:
+        P.validate(node, name, value)
+    assert isinstance(info.value, ValueError)
+    msg = str(info.value)
+    assert '\n' not in msg                  # one line
+    for fragment in fragments:
+        assert fragment in msg, f'{fragment!r} not in {msg!r}'
+    # the same through a whole configuration
+    with pytest.raises(ParameterError, match=name.replace('.', r'\.')):
+        P.build_config({node: {name: value}})
+
+
+@pytest.mark.parametrize('node, name, value, coerced', [
+    ('p_controller', 'kp', 10, 10.0),                         # int for a float
+    ('encoder', 'counts_per_revolution', 4096.0, 4096),       # integral float for an int
+    ('plant', 'friction.model', 'lugre', 'lugre'),
+    ('plant', 'load_torque', -0.2, -0.2),                     # no range: any finite value
+    ('plant', 'armature_inductance', 0.0, 0.0),               # L_a = 0 allowed (algebraic)
+])
+def test_valid_values_are_coerced_to_the_declared_type(node, name, value, coerced):
+    out = P.validate(node, name, value)
+    assert out == coerced and type(out) is type(coerced)
+
+
+def test_unknown_names_and_nodes_are_rejected():
+    with pytest.raises(ParameterError, match='bogus'):
+        P.build_config({'plant': {'bogus': 1.0}})
+    with pytest.raises(ParameterError, match='kp'):
+        P.build_config({'plant': {'kp': 1.0}})           # exists, but not on this node
+    with pytest.raises(ParameterError, match='nosuchnode'):
+        P.build_config({'nosuchnode': {'kp': 1.0}})
+    with pytest.raises(ParameterError, match='bogus'):
+        P.validate('plant', 'bogus', 1.0)
+    with pytest.raises(ParameterError, match='bogus'):
+        P.build_config({'/**': {'bogus': 1.0}})
+
+
+def test_non_strict_build_ignores_unknown_names():
+    config = P.build_config({'plant': {'bogus': 1.0, 'gear_ratio': 50.0}}, strict=False)
+    assert config['plant']['gear_ratio'] == 50.0 and 'bogus' not in config['plant']
+
+
+def test_wildcard_section_applies_to_every_node():
+    config = P.build_config({'/**': {'rate_hz': 500.0, 'joint_name': 'elbow', 'kp': 20.0}})
+    for node in P.LOOP_NODES:
+        assert config[node]['rate_hz'] == 500.0 and config[node]['joint_name'] == 'elbow'
+    assert config['p_controller']['kp'] == 20.0
+    assert 'rate_hz' not in config['experiment']
+
+
+def test_node_section_overrides_and_leading_slash():
+    config = P.build_config({'/**': {'rate_hz': 500.0}, '/plant': {'gear_ratio': 50.0}})
+    assert config['plant']['gear_ratio'] == 50.0 and config['plant']['rate_hz'] == 500.0
+
+
+def test_nested_yaml_names_flatten_to_dotted_parameters(tmp_path):
+    path = tmp_path / 'p.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    rate_hz: 2000.0\n'
+                    'plant:\n  ros__parameters:\n    friction:\n      model: lugre\n'
+                    '      coulomb: 0.2\n    saturation.enabled: true\n'
+                    'experiment:\n  ros__parameters:\n    duration: 1.5\n')
+    config = P.load_config(path)
+    assert config['plant']['friction.model'] == 'lugre'
+    assert config['plant']['friction.coulomb'] == 0.2
+    assert config['plant']['saturation.enabled'] is True
+    assert config['encoder']['rate_hz'] == 2000.0
+    assert config['experiment']['duration'] == 1.5
+    assert config['plant']['gear_ratio'] == P.defaults('plant')['gear_ratio']   # untouched
+
+
+@pytest.mark.parametrize('text, fragment', [
+    ('plant:\n  ros__parameters:\n    bogus: 1\n', 'bogus'),
+    ('plant:\n  ros__parameters:\n    rotor_inertia: -1.0\n', 'rotor_inertia'),
+    ('plant:\n  gear_ratio: 5\n', 'ros__parameters'),
+    ('- 1\n- 2\n', 'mapping'),
+    ('plant: [unclosed\n', 'cannot read'),
+])
+def test_bad_parameter_files_are_refused_with_a_reason(tmp_path, text, fragment):
+    path = tmp_path / 'bad.yaml'
+    path.write_text(text)
+    with pytest.raises(ParameterError, match=fragment) as info:
+        P.load_config(path)
+    assert str(path) in str(info.value)
+
+
+def test_missing_file_is_a_parameter_error(tmp_path):
+    with pytest.raises(ParameterError, match='cannot read'):
+        P.load_config(tmp_path / 'nope.yaml')
+
+
+PRESETS = ['linear', 'saturation', 'friction', 'friction_compensated', 'backlash',
+           'backlash_compensated', 'full_kp10', 'full_kp30']
+
+
+@pytest.mark.parametrize('preset', PRESETS)
+def test_preset_loads(preset):
+    config = P.load_config(CONFIG_DIR / f'{preset}.yaml')
+    assert set(config) == set(P.SCHEMA)
+
+
+@pytest.mark.parametrize('preset, node, name, value', [
+    ('saturation', 'plant', 'saturation.enabled', True),
+    ('friction', 'plant', 'friction.model', 'lugre'),
+    ('friction_compensated', 'friction_compensator', 'enabled', True),
+    ('backlash', 'plant', 'backlash.enabled', True),
+    ('backlash_compensated', 'lead_compensator', 'enabled', True),
+    ('full_kp10', 'p_controller', 'kp', 10.0),
+    ('full_kp30', 'p_controller', 'kp', 30.0),
+    ('full_kp30', 'lead_compensator', 'enabled', True),
+    ('full_kp30', 'friction_compensator', 'enabled', True),
+    ('linear', 'plant', 'friction.model', 'none'),
+])
+def test_preset_sets_its_effect(preset, node, name, value):
+    assert P.load_config(CONFIG_DIR / f'{preset}.yaml')[node][name] == value
+
+
+def test_tick_is_integer_nanoseconds():
+    assert P.tick_ns(1000.0) == 1_000_000
+    assert P.tick_ns(3000.0) == 333_333
+    assert isinstance(P.tick_ns(3000.0), int)
+    assert P.seconds_to_ns(0.0105) == 10_500_000
+
+
+def test_markdown_table_lists_every_parameter_once():
+    table = P.markdown_table()
+    for node, names in SPEC_TABLE.items():
+        for name in names:
+            assert f'| `{name}` |' in table
+    assert table.count('| `rate_hz` |') == 1
