@@ -13,3 +13,10 @@ friction_compensator:
   ros__parameters:
     enabled: true
     adaptation_gain: 2.0
+    # the paper's law as written: u_c = command (back-EMF ignored), sign(0) = 0 only at
+    # exactly zero speed. At rest the LuGre presliding creep (micro-rad/s) keeps flipping
+    # sign(omega), which dithers the joint toward the target ("seeking", paper §3); that
+    # chatter is why this preset, unlike the others, is sensitive to the integrator at the
+    # 1e-3 rad level (README: Integrator).
+    torque_estimate: command
+    velocity_deadband: 0.0

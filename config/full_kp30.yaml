@@ -23,4 +23,7 @@ lead_compensator:
 friction_compensator:
   ros__parameters:
     enabled: true
-    adaptation_gain: 1.0
+    adaptation_gain: 10.0
+    # Friedland & Park: u_c is the torque the command actually applies (back-EMF removed),
+    # which makes the Coulomb estimate unbiased; sign(omega) = 0 within 0.01 rad/s
+    torque_estimate: back_emf_corrected

@@ -189,7 +189,7 @@ _PLANT = (
     _b('dead_zone.enabled', False, 'Dead zone of the drive input.'),
     _f('dead_zone.half_width', 0.5, 'V', 'Drive inputs within +-half_width give zero voltage.',
        low=0.0),
-    Param('substeps', int, 8, '1', 'Integrator sub-steps per tick (implicit midpoint).',
+    Param('substeps', int, 2, '1', 'Integrator sub-steps per tick (see README: Integrator).',
           low=1, high=10000),
     _f('duration', 0.0, 's', 'Lockstep: stop advancing after this much sim time (0: never).',
        low=0.0),
@@ -231,6 +231,8 @@ _FRICTION_COMP = (
           'K_m/R_a; back_emf_corrected = (input volts - K_e*omega)*K_m/R_a, the torque the '
           'command actually applies (Friedland & Park).',
           choices=('command', 'back_emf_corrected')),
+    _f('velocity_deadband', 0.01, 'rad/s', 'sign(omega) = 0 for |omega| <= this (rotor '
+       'shaft velocity from the encoder estimate).', low=0.0),
     _R, _KM, _KE, _GR,
 )
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import copy
 import ctypes
-import json
 import os
 import shutil
 import signal
@@ -28,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from servo_sim.cli.report import metrics_table as report_table, write_metrics
 from servo_sim.core.metrics import StepInfo, step_metrics
 import yaml
 
@@ -107,6 +107,10 @@ class Result:
     wall_s: float
     metrics: StepInfo
     trace: Any
+    #: loop phase: wall time from the plant's start to the last tick's joint_states [s]
+    loop_s: float = 0.0
+    #: wall time from the last tick until the recorder closed the bag [s]
+    drain_s: float = 0.0
 
 
 def _pdeathsig() -> None:  # pragma: no cover - runs in the child
@@ -173,6 +177,7 @@ class Runner:
         self.logs: dict[str, Path] = {}
         self.last_stamp = -1
         self._last_progress = time.monotonic()
+        self._loop_start = self._loop_end = self._done_at = 0.0
 
     # -- public ---------------------------------------------------------------------------
     def run(self) -> Result:
@@ -210,6 +215,7 @@ class Runner:
             self._executor.add_node(node)
             self._connect(node, self._check_children)
             self._start_plant(node)
+            self._loop_start = time.monotonic()
             self._wait_done(node, lambda: self._check_children(done_ok=True),
                             lambda: self.procs[RECORDER].poll() is not None)
             self._stop_children()
@@ -286,6 +292,7 @@ class Runner:
             for n in nodes:
                 self._executor.add_node(n)
             self._connect(monitor, lambda: None)
+            self._loop_start = time.monotonic()
             plant.start()
             self._wait_done(monitor, lambda: None, lambda: recorder.writer.finished)
         except ServoSimError as err:
@@ -305,6 +312,8 @@ class Runner:
         def on_state(data: bytes) -> None:
             self.last_stamp = stamp_of(data)
             self._last_progress = time.monotonic()
+            if not self._loop_end and self.last_stamp >= self.ticks * self.ts_ns:
+                self._loop_end = self._last_progress
         node.create_subscription(JointState, 'joint_states', on_state, LOOP_QOS, raw=True)
         return node
 
@@ -378,6 +387,7 @@ class Runner:
                       f'  {k / (now - started):.0f} ticks/s', end='', file=sys.stderr)
             self._apply_changes(node)
             self._spin(0.1)
+        self._done_at = time.monotonic()
         if self.progress and time.monotonic() - started > 2.0:
             print(file=sys.stderr)
 
@@ -411,29 +421,16 @@ class Runner:
             raise ExperimentError(f'{self.out}: recorded {len(trace)} ticks, expected '
                                   f'{self.ticks + 1}')
         metrics = step_metrics(trace.t_ns, trace['reference'], trace['theta_s'])
-        (self.out / 'metrics.json').write_text(json.dumps(
-            {'preset': self.name, 'ticks': len(trace), 'wall_s': wall,
-             'metrics': metrics.as_dict()}, indent=2) + '\n')
-        return Result(self.name, self.out, len(trace), wall, metrics, trace)
-
-
-METRIC_COLUMNS = (('rise_time', 'rise s', '.3f'), ('settling_time', 'settle s', '.3f'),
-                  ('overshoot', 'overshoot %', '.2f'), ('peak', 'peak rad', '.4f'),
-                  ('peak_time', 'peak t s', '.3f'),
-                  ('steady_state_value', 'final rad', '.4f'),
-                  ('steady_state_error', 'ss error rad', '+.4f'),
-                  ('residual_error', 'residual rad', '.4f'))
+        write_metrics(self.out, self.name, len(trace), metrics, wall_s=wall)
+        loop_s = self._loop_end - self._loop_start if self._loop_end else 0.0
+        drain_s = max(0.0, self._done_at - self._loop_end) if self._loop_end else 0.0
+        return Result(self.name, self.out, len(trace), wall, metrics, trace, loop_s=loop_s,
+                      drain_s=drain_s)
 
 
 def metrics_table(results: list[Result]) -> str:
-    """Text table of the step metrics of ``results``."""
-    head = f'{"experiment":22s}' + ''.join(f'{title:>14s}' for _, title, _ in METRIC_COLUMNS)
-    lines = [head]
-    for r in results:
-        values = r.metrics.as_dict()
-        lines.append(f'{r.name:22s}' + ''.join(
-            f'{format(values[key], fmt):>14s}' for key, _, fmt in METRIC_COLUMNS))
-    return '\n'.join(lines)
+    """Text table of the step metrics of ``results`` (shared with ``report``)."""
+    return report_table((r.name, r.metrics) for r in results)
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -140,7 +140,9 @@ class FrictionCompensator(Block):
 
         a* = z - K J |omega|,  M* = a* sign(omega),  z <- z + Ts K u_c sign(omega)
 
-    and the output is u_in + M* R_a/K_m [V].  Disabled it passes u_in and freezes z.
+    and the output is u_in + M* R_a/K_m [V].  sign(omega) is 0 within
+    +-``velocity_deadband`` (rotor shaft), so a resting joint (LuGre presliding creep of
+    micro-rad/s) does not chatter the estimate.  Disabled it passes u_in and freezes z.
     """
 
     node = FRICTION_COMPENSATOR
@@ -160,13 +162,14 @@ class FrictionCompensator(Block):
         self._ke = p['back_emf_constant'] if p['torque_estimate'] == 'back_emf_corrected' \
             else 0.0
         self._ts = self.ts_ns * 1e-9
+        self._deadband = p['velocity_deadband']
 
     def update(self, u_in: float, omega_load: float) -> float:
         """Compensated drive command [V]."""
         if not self._on:
             return u_in
         omega = omega_load * self._gear
-        s = sign(omega)
+        s = sign(omega) if abs(omega) > self._deadband else 0.0
         a_est = self.z - self._kj * abs(omega)
         self.estimate = a_est
         u_c = (u_in - self._ke * omega) * self._v2t

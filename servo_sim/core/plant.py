@@ -25,6 +25,9 @@ import numpy as np
 from servo_sim.params import PLANT, Value, defaults, tick_ns, validate
 
 _NO_FRICTION, _LUGRE, _COULOMB = 'none', 'lugre', 'coulomb_viscous'
+_TOL_THETA = 3e-10   # local error bound of a LuGre sub-step on theta_m [rad]
+_MAX_DEPTH = 12
+_EXTRAPOLATE = True      # at most 2**8 refinements of one sub-step
 
 
 def stribeck_curve(omega: float, params: Mapping[str, Any]) -> float:
@@ -58,6 +61,29 @@ def play(theta_g: float, theta_s: float, half_width: float) -> tuple[float, bool
     if theta_s - theta_g > half_width:
         return theta_g + half_width, True
     return theta_s, False
+
+
+def hermite_extremum(theta0: float, theta1: float, omega0: float, omega1: float,
+                     h: float) -> float:
+    """Extremum of the cubic Hermite interpolant of theta over a step where omega changes sign.
+
+    ``theta0``/``theta1`` [rad] and ``omega0``/``omega1`` [rad/s] at the ends of a step of
+    ``h`` [s]; the cubic is exact for motion up to third order in time.
+    """
+    # theta(s) = theta0 + h*omega0*s + c2*s^2 + c3*s^3, s in [0, 1]
+    d = theta1 - theta0
+    c2 = 3.0 * d - h * (2.0 * omega0 + omega1)
+    c3 = -2.0 * d + h * (omega0 + omega1)
+    # theta'(s) = h*omega0 + 2*c2*s + 3*c3*s^2 = 0
+    qa, qb, qc = 3.0 * c3, 2.0 * c2, h * omega0
+    if abs(qa) < 1e-300:
+        s = -qc / qb if qb else 0.5
+    else:
+        disc = max(qb * qb - 4.0 * qa * qc, 0.0)
+        root = math.sqrt(disc)
+        s = min((r for r in ((-qb - root) / (2.0 * qa), (-qb + root) / (2.0 * qa))
+                 if 0.0 <= r <= 1.0), default=0.5)
+    return theta0 + s * (h * omega0 + s * (c2 + s * c3))
 
 
 def drive_voltage(u_cmd: float, params: Mapping[str, Any]) -> float:
@@ -124,11 +150,111 @@ def _psi(x: float) -> float:
     return (x + math.expm1(-x)) / (x * x)
 
 
+def expm(m: np.ndarray) -> np.ndarray:
+    """Matrix exponential by scaling and squaring of a Taylor series (pure numpy)."""
+    norm = float(np.abs(m).sum(axis=1).max())
+    squarings = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
+    a = m / 2.0 ** squarings
+    term = np.eye(len(m))
+    out = term.copy()
+    for k in range(1, 20):
+        term = term @ a / k
+        out = out + term
+    for _ in range(squarings):
+        out = out @ out
+    return out
+
+
+_Map = tuple[tuple[float, ...], tuple[float, ...], float]
+
+
+class Propagators:
+    """Exact discrete-time maps of the plant for a frozen LuGre rate ``a`` (ZOH inputs).
+
+    With ``a = lambda_0 |omega| / g(omega)`` frozen, eqs. (2)-(8) are linear in
+    ``x = [i, omega_m, theta_m, z]`` with inputs ``v = [u_a, M, w]``: armature voltage [V],
+    resistant moment [N*m] and the rate correction ``w = (a - a_q) z`` [rad/s] that makes a
+    cached rate ``a_q`` exact to first order.  ``x1 = Phi x0 + Gamma v`` over a step ``h``
+    [s] is the exponential of the augmented matrix, cached per (mode, rate bin); mode 1 holds
+    the current constant (the current limiter is active).
+    """
+
+    BINS_PER_E_FOLD = 16
+
+    def __init__(self, plant: 'Plant', h: float) -> None:
+        self.h = h
+        self._plant = plant
+        self._cache: dict[tuple[int, int], _Map] = {}
+        self.finer: Propagators | None = None
+
+    def rate_bin(self, a: float) -> int:
+        """Cache bin of a relaxation rate ``a`` [1/s] (-1: a*h negligible, taken as 0)."""
+        if a * self.h < 1e-12:
+            return -1
+        return round(math.log(a) * self.BINS_PER_E_FOLD)
+
+    def get(self, mode: int, rate_bin: int) -> _Map:
+        """(Phi row-major 4x4, Gamma row-major 4x3, a_q) of ``mode`` and ``rate_bin``."""
+        key = (mode, rate_bin)
+        hit = self._cache.get(key)
+        if hit is None:
+            a_q = 0.0 if rate_bin < 0 else math.exp(rate_bin / self.BINS_PER_E_FOLD)
+            hit = self._build(mode, a_q)
+            if len(self._cache) > 4096:
+                self._cache.clear()
+            self._cache[key] = hit
+        return hit
+
+    def _build(self, mode: int, a_q: float) -> _Map:
+        p = self._plant
+        r, l_a, km, ke, j = p._r, p._l, p._km, p._ke, p._j
+        lugre = p._model == _LUGRE
+        lam0 = p._lam0 if lugre else 0.0
+        lam1 = p._lam1 if lugre else 0.0
+        m = np.zeros((7, 7))
+        # rows: i, omega, theta, z | columns: i, omega, theta, z, u, M, w
+        m[1] = [km / j, -(p._c + lam1) / j, 0.0, (lam1 * a_q - lam0) / j, 0.0, -1.0 / j,
+                lam1 / j]
+        if mode == 0 and l_a > 0.0:
+            m[0, :5] = [-r / l_a, -ke / l_a, 0.0, 0.0, 1.0 / l_a]
+        elif mode == 0:  # L_a = 0: i = (u - K_e omega) / R is algebraic
+            m[1, 0] = 0.0
+            m[1, 1] -= km * ke / (r * j)
+            m[1, 4] = km / (r * j)
+        m[2, 1] = 1.0
+        if lugre:
+            m[3, 1], m[3, 3], m[3, 6] = 1.0, -a_q, -1.0
+        e = expm(m * self.h)
+        return tuple(e[:4, :4].ravel().tolist()), tuple(e[:4, 4:].ravel().tolist()), a_q
+
+
+def _apply(phi: tuple[float, ...], gam: tuple[float, ...], x: tuple[float, float, float, float],
+           u: float, m: float, w: float) -> tuple[float, float, float, float]:
+    """x1 = Phi x + Gamma [u, m, w]."""
+    i, o, t, z = x
+    return (phi[0] * i + phi[1] * o + phi[2] * t + phi[3] * z
+            + gam[0] * u + gam[1] * m + gam[2] * w,
+            phi[4] * i + phi[5] * o + phi[6] * t + phi[7] * z
+            + gam[3] * u + gam[4] * m + gam[5] * w,
+            phi[8] * i + phi[9] * o + phi[10] * t + phi[11] * z
+            + gam[6] * u + gam[7] * m + gam[8] * w,
+            phi[12] * i + phi[13] * o + phi[14] * t + phi[15] * z
+            + gam[9] * u + gam[10] * m + gam[11] * w)
+
+
 class Plant:
     """The servo plant integrated between ticks; state is exposed as attributes.
 
     ``i`` [A], ``omega_m`` [rad/s], ``theta_m`` [rad], ``z`` [rad], ``theta_s`` [rad] (load),
     ``omega_s`` [rad/s] (load velocity: the gear output's while dragging, 0 in the gap).
+
+    Integration: ``substeps`` equal sub-steps per tick, each the exact solution of the plant
+    with the LuGre relaxation rate frozen at the sub-step's midpoint speed (an exponential
+    midpoint step, :class:`Propagators`).  The electrical, mechanical and presliding-spring
+    dynamics are therefore integrated exactly whatever the bristle stiffness; only the
+    variation of the rate within a sub-step is approximated (second order).  The linear
+    plant (no friction) is exact.  The static Coulomb model is a set-valued force decided at
+    the end of each sub-step (sticking is exact).
     """
 
     def __init__(self, params: Mapping[str, Value] | None = None) -> None:
@@ -144,6 +270,7 @@ class Plant:
         self.theta_m = self.theta_s * gear
         self.omega_s = 0.0
         self.u_a = 0.0
+        self._limited = False
 
     def set(self, name: str, value: Value) -> None:
         """Change one parameter (validated); takes effect at the next ``advance``."""
@@ -170,6 +297,14 @@ class Plant:
         self._imax = p['saturation.current_limit'] if p['saturation.enabled'] else 0.0
         self._backlash = p['backlash.half_width'] if p['backlash.enabled'] else -1.0
         self._substeps = p['substeps']
+        self._maps: dict[int, Propagators] = {}
+
+    def propagators(self, dt_ns: int) -> Propagators:
+        """The cached exact maps for a tick of ``dt_ns`` [ns]."""
+        maps = self._maps.get(dt_ns)
+        if maps is None:
+            maps = self._maps[dt_ns] = Propagators(self, dt_ns * 1e-9 / self._substeps)
+        return maps
 
     @property
     def friction(self) -> float:
@@ -184,42 +319,105 @@ class Plant:
         dt_ns = self._ts_ns if dt_ns is None else dt_ns
         u = drive_voltage(u_cmd, self.params)
         self.u_a = u
-        n = self._substeps
-        h = dt_ns * 1e-9 / n
+        maps = self.propagators(dt_ns)
         m_r = self.params['load_torque'] + disturbance
-        i, w, th, z = self.i, self.omega_m, self.theta_m, self.z
+        x = (self.i, self.omega_m, self.theta_m, self.z)
         th_s, w_s = self.theta_s, self.omega_s
         gear, half = self._gear, self._backlash
-        for _ in range(n):
-            i, w, th, z = self._substep(i, w, th, z, u, m_r, h)
-            th_g = th / gear
+        h = maps.h
+        for _ in range(self._substeps):
+            x0 = x
+            x = self._substep(maps, x, u, m_r)
+            th_g = x[2] / gear
             if half < 0.0:
-                th_s, w_s = th_g, w / gear
-            else:
-                th_s, dragged = play(th_g, th_s, half)
-                w_s = w / gear if dragged else 0.0
-        self.i, self.omega_m, self.theta_m, self.z = i, w, th, z
+                th_s, w_s = th_g, x[1] / gear
+                continue
+            if x0[1] * x[1] < 0.0:
+                # the gear reversed inside the sub-step: its extremum drags the load too
+                th_s, _ = play(hermite_extremum(x0[2], x[2], x0[1], x[1], h) / gear, th_s,
+                               half)
+            th_s, dragged = play(th_g, th_s, half)
+            w_s = x[1] / gear if dragged else 0.0
+        self.i, self.omega_m, self.theta_m, self.z = x
         self.theta_s, self.omega_s = th_s, w_s
 
-    def _substep(self, i0: float, w0: float, th0: float, z0: float, u: float, m_r: float,
-                 h: float) -> tuple[float, float, float, float]:
-        """One implicit-midpoint sub-step of length ``h`` [s]."""
+    def _rate(self, omega: float) -> float:
+        """LuGre relaxation rate a = lambda_0 |omega| / g(omega) [1/s]."""
+        g = self._a0 + self._a1 * math.exp(-abs(omega) / self._wsk)
+        return self._lam0 * abs(omega) / g if g > 0.0 else 0.0
+
+    def _substep(self, maps: Propagators, x: tuple[float, float, float, float], u: float,
+                 m_r: float) -> tuple[float, float, float, float]:
+        mode = 1 if self._limited else 0
+        if self._model == _LUGRE:
+            x1 = self._lugre(maps, mode, x, u, m_r)
+        elif self._model == _COULOMB:
+            x1 = self._coulomb(maps, mode, x, u, m_r)
+        else:
+            phi, gam, _ = maps.get(mode, -1)
+            x1 = _apply(phi, gam, x, u, m_r, 0.0)
+        if self._l == 0.0 and mode == 0:
+            x1 = ((u - self._ke * x1[1]) / self._r,) + x1[1:]
+        imax = self._imax
+        if imax > 0.0:
+            if mode == 0 and abs(x1[0]) > imax:
+                # the current reaches the limit: redo the sub-step with it held there
+                self._limited = True
+                held = (math.copysign(imax, x1[0]),) + x[1:]
+                return self._substep(maps, held, u, m_r)
+            if mode == 1:
+                i, o = x1[0], x1[1]
+                free = u - self._r * i - self._ke * o  # L di/dt without the limiter
+                if free * i < 0.0:
+                    self._limited = False
+        return x1
+
+    def _lugre(self, maps: Propagators, mode: int, x: tuple[float, float, float, float],
+               u: float, m_r: float) -> tuple[float, float, float, float]:
+        """LuGre sub-step: implicit midpoint with exact bristle relaxation, refined by step
+        doubling until the local error on theta_m is below ``_TOL_THETA`` [rad]."""
+        return self._refine(x, u, m_r, maps.h, 0, mode == 1)
+
+    def _refine(self, x: tuple[float, float, float, float], u: float, m_r: float, h: float,
+                depth: int, limited: bool) -> tuple[float, float, float, float]:
+        full = self._midpoint(x, u, m_r, h, limited)
+        half = self._midpoint(self._midpoint(x, u, m_r, 0.5 * h, limited), u, m_r, 0.5 * h,
+                              limited)
+        if depth >= _MAX_DEPTH or abs(full[2] - half[2]) < _TOL_THETA:
+            if _EXTRAPOLATE:
+                return tuple((4.0 * b - a) / 3.0 for a, b in zip(full, half))
+            return half
+        mid = self._refine(x, u, m_r, 0.5 * h, depth + 1, limited)
+        return self._refine(mid, u, m_r, 0.5 * h, depth + 1, limited)
+
+    def _midpoint(self, x: tuple[float, float, float, float], u: float, m_r: float, h: float,
+                  limited: bool) -> tuple[float, float, float, float]:
+        i0, w0, th0, z0 = x
         r, l_a, km, ke = self._r, self._l, self._km, self._ke
         jh = 2.0 * self._j / h
-        # electrical: im = (p1 - ke*wm) / d1  (implicit midpoint; algebraic when L = 0)
+        if limited:
+            wm, z1 = self._mechanical(jh + self._c, jh * w0 - m_r + km * i0, w0, z0, h)
+            return i0, 2.0 * wm - w0, th0 + h * wm, z1
         d1 = 2.0 * l_a / h + r
         p1 = u + 2.0 * l_a / h * i0
         wm, z1 = self._mechanical(jh + self._c + km * ke / d1, jh * w0 - m_r + km * p1 / d1,
                                   w0, z0, h)
         im = (p1 - ke * wm) / d1
-        i1 = 2.0 * im - i0 if l_a > 0.0 else (u - ke * (2.0 * wm - w0)) / r
-        imax = self._imax
-        if imax > 0.0 and abs(i1) > imax:
-            # current limiter: the current state cannot pass the limit
-            i1 = math.copysign(imax, i1)
-            im = 0.5 * (i0 + i1) if l_a > 0.0 else i1
-            wm, z1 = self._mechanical(jh + self._c, jh * w0 - m_r + km * im, w0, z0, h)
+        i1 = 2.0 * im - i0 if l_a > 0.0 else im
         return i1, 2.0 * wm - w0, th0 + h * wm, z1
+
+    def _coulomb(self, maps: Propagators, mode: int, x: tuple[float, float, float, float],
+                 u: float, m_r: float) -> tuple[float, float, float, float]:
+        """Static Coulomb + viscous friction: the Coulomb force is set-valued at the step end."""
+        phi, gam, _ = maps.get(mode, -1)
+        free = _apply(phi, gam, x, u, m_r, 0.0)
+        slope = gam[4]  # d omega1 / d M  (< 0)
+        a0 = self._a0
+        if a0 <= 0.0 or slope == 0.0:
+            return free
+        s = -free[1] / (a0 * slope)  # the Coulomb fraction that stops the rotor at the step end
+        s = 1.0 if s > 1.0 else -1.0 if s < -1.0 else s
+        return _apply(phi, gam, x, u, m_r + a0 * s, 0.0)
 
     def _mechanical(self, d2: float, p2: float, w0: float, z0: float,
                     h: float) -> tuple[float, float]:

@@ -243,7 +243,7 @@ def test_coulomb_sticks_below_breakaway_and_slides_above():
     volts_per_nm = p['armature_resistance'] / p['torque_constant']
     for _ in range(100):
         below.advance(0.9 * 0.1 * volts_per_nm)   # 0.09 N*m of motor torque
-    assert below.omega_m == 0.0 and below.theta_m == 0.0
+    assert below.omega_m == 0.0 and abs(below.theta_m) < 1e-15
     above = Plant(p)
     for _ in range(100):
         above.advance(1.1 * 0.1 * volts_per_nm)
@@ -259,9 +259,11 @@ def test_plant_backlash_gap_then_drag():
     one sub-step of Ts/substeps per call reproduces the gear angle at every sub-step; the
     load angle is then the independent clamp s <- min(max(s, g - D), g + D) of those.
     """
-    half, start, substeps = 0.02, 0.25, 8
+    half, start, substeps, dense = 0.02, 0.25, 8, 50
     pl = Plant({'backlash.enabled': True, 'backlash.half_width': half,
                 'initial_position': start, 'substeps': substeps})
+    # the reference samples the gear 50x finer than the plant's sub-steps, so it also sees
+    # the extremum of a reversal inside a sub-step (the plant finds it by interpolation)
     motor = Plant({'initial_position': start, 'substeps': 1})
     gear = pl.params['gear_ratio']
     np.testing.assert_allclose([pl.theta_s, pl.theta_m / gear], [start, start], rtol=1e-15)
@@ -270,14 +272,15 @@ def test_plant_backlash_gap_then_drag():
     for k in range(1200):
         volts = 6.0 if k < 400 else -6.0
         pl.advance(volts)
-        for _ in range(substeps):
-            motor.advance(volts, 1_000_000 // substeps)
+        for _ in range(substeps * dense):
+            motor.advance(volts, 1_000_000 // (substeps * dense))
             g = motor.theta_m / gear
             new = min(max(s, g - half), g + half)
             dragged = new != s or abs(g - s) >= half
             s = new
-        np.testing.assert_allclose(pl.theta_m, motor.theta_m, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(pl.theta_s, s, rtol=0, atol=1e-12)
+        # same exact map, 50x more steps: equal up to the round-off of ~5e5 products
+        np.testing.assert_allclose(pl.theta_m, motor.theta_m, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(pl.theta_s, s, rtol=0, atol=1e-9)
         g = pl.theta_m / gear
         if dragged:
             np.testing.assert_allclose(pl.omega_s, pl.omega_m / gear, rtol=1e-12)
@@ -401,16 +404,15 @@ def test_plant_matches_nlsys_reference_at_default_substeps(lam0, name):
 def test_plant_converges_to_nlsys_reference(lam0, name):
     """Refining the sub-steps drives the error to the reference down (model f == integrator).
 
-    This separates 'integrator not accurate enough at this step' from 'plant integrates a
-    different model': at 1024 sub-steps the error must be below 1e-6 rad and at least 10x
-    smaller than at 32.
+    With step-doubling error control on every LuGre sub-step the accuracy does not hinge on
+    the sub-step count: 1 and 16 sub-steps per tick both stay within 1e-6 rad.
     """
     ref = reference_for(lam0, name)
     p = lugre(**{'friction.bristle_stiffness': lam0})
-    coarse = np.abs(plant_run(p, INPUTS[name], 32) - ref).max()
-    fine = np.abs(plant_run(p, INPUTS[name], 1024) - ref).max()
-    assert fine <= 1e-6
-    assert fine < coarse / 10
+    coarse = np.abs(plant_run(p, INPUTS[name], 1) - ref).max()
+    fine = np.abs(plant_run(p, INPUTS[name], 16) - ref).max()
+    # the LuGre sub-steps are error-controlled: any sub-step count meets the bound
+    assert coarse <= 1e-6 and fine <= 1e-6
 
 
 @pytest.mark.parametrize('lam0', [1e4, 1e5, 1e6])

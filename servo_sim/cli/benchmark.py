@@ -1,0 +1,856 @@
+"""``servo_benchmark``: speed figures of servo_sim next to baselines measured in the same run.
+
+    servo_benchmark [--quick] [--json PATH] [--preset NAME] [--repeat N] [--domain-base ID]
+
+Sections (README_bench.md explains every figure):
+
+1. model core: ``engine.simulate`` of the preset in multiples of real time next to a plain
+   forward-Euler plant (Python floats, ``plant.friction_torque``) with a step small enough
+   for the LuGre bristle relaxation; ``Plant.advance`` alone; substeps N vs 2N convergence.
+2. lockstep node graph with the recorder (separate processes, single process): ticks per
+   wall-clock second of the loop phase next to the floor ring (same hops, no model work).
+3. real-time mode at 1 kHz: deadline misses, period and loop latency from the plant's
+   diagnostics next to a plain Python deadline-sleep loop and an rcl wall timer.
+4. recorder: BagWriter.write messages per second next to the graph's message rate.
+
+Every ROS graph runs in a domain (ROS_DOMAIN_ID) and namespace of its own with discovery on
+localhost only; child processes die with the benchmark.  Speed goals are printed, never
+enforced: the exit code is 0 unless a measurement failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import random
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from servo_sim.core import engine
+from servo_sim.core.plant import (Plant, damping, drive_voltage, dynamics, friction_torque,
+                                  inertia, play, stribeck_curve)
+from servo_sim.params import PLANT, Config, tick_ns
+
+#: Goals printed next to the graph figures (SPEC §6 benchmarks; not enforced).
+GOAL_SINGLE_PROCESS = 5000.0
+GOAL_PROCESSES = 1000.0
+GOAL_FLOOR_RATIO = 1.5
+#: Messages per tick on the loop topics (what the recorder writes per tick).
+LOOP_TOPIC_COUNT = 8
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Sizes of one benchmark run (``--quick`` or full)."""
+
+    quick: bool
+    repeat: int               #: repetitions of each timed measurement (best is reported)
+    euler_ticks: int          #: forward-Euler baseline window [ticks after the step]
+    graph_duration: float     #: sim seconds of each node-graph run
+    realtime_duration: float  #: wall seconds of each real-time measurement
+    recorder_ticks: int       #: ticks of messages written by the BagWriter measurement
+
+    @classmethod
+    def of(cls, quick: bool, repeat: int | None) -> 'Settings':
+        """Quick smoke sizes or the full run."""
+        if quick:
+            return cls(True, repeat or 1, 1, 0.5, 1.0, 1000)
+        return cls(False, repeat or 3, 20, 5.0, 5.0, 5000)
+
+
+# -- output ------------------------------------------------------------------------------
+
+
+class Report:
+    """Collects figures (for ``--json``) and prints the table as it goes."""
+
+    def __init__(self) -> None:
+        self.data: dict[str, Any] = {}
+
+    def section(self, key: str, title: str) -> dict[str, Any]:
+        """Start a section; returns its JSON dict."""
+        print(f'\n== {title}', flush=True)
+        print(f'  {"figure":44s} {"measured":>16s}  {"baseline (same run)":>22s}  {"ratio":>9s}'
+              f'  note', flush=True)
+        return self.data.setdefault(key, {})
+
+    @staticmethod
+    def row(what: str, measured: str, baseline: str = '', ratio: str = '',
+            note: str = '') -> None:
+        """One line of the table."""
+        print(f'  {what:44s} {measured:>16s}  {baseline:>22s}  {ratio:>9s}  {note}'.rstrip(),
+              flush=True)
+
+    @staticmethod
+    def note(text: str) -> None:
+        """A free-text line under the table."""
+        print(f'    {text}', flush=True)
+
+    @staticmethod
+    def failed(what: str, err: BaseException) -> None:
+        """A measurement that failed (the run goes on)."""
+        print(f'  {what:44s} {"FAILED":>16s}  {str(err).splitlines()[0] if str(err) else ""}',
+              flush=True)
+
+
+def _num(value: float, digits: int = 3) -> str:
+    """Compact number: 3 significant digits, thousands without exponent."""
+    if value is None or not math.isfinite(value):
+        return 'n/a'
+    if value == 0:
+        return '0'
+    if abs(value) >= 1e5 or abs(value) < 1e-3:
+        return f'{value:.{digits - 1}e}'
+    if abs(value) >= 100:
+        return f'{value:,.0f}'
+    return f'{value:.{digits}g}'
+
+
+def _best(samples: list[float]) -> float:
+    return max(samples) if samples else float('nan')
+
+
+def _load() -> list[float]:
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        return []
+
+
+# -- ROS environment -----------------------------------------------------------------------
+
+
+class Domains:
+    """A fresh ROS_DOMAIN_ID (and namespace) for each graph, discovery on localhost only."""
+
+    def __init__(self, base: int | None) -> None:
+        self._next = base if base is not None else random.randint(1, 101)
+        self._count = 0
+
+    @contextlib.contextmanager
+    def fresh(self) -> Iterator[tuple[int, str]]:
+        """Set ROS_DOMAIN_ID / ROS_AUTOMATIC_DISCOVERY_RANGE in os.environ for one graph.
+
+        Yields (domain id, namespace); the previous environment is restored afterwards.
+        """
+        domain = self._next
+        self._next = self._next % 101 + 1
+        self._count += 1
+        keys = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')
+        old = {key: os.environ.get(key) for key in keys}
+        os.environ['ROS_DOMAIN_ID'] = str(domain)
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        try:
+            yield domain, f'/bench_{os.getpid()}_{self._count}'
+        finally:
+            for key, value in old.items():
+                if value is None:
+                    os.environ.pop(key, None)
+                else:
+                    os.environ[key] = value
+
+
+@contextlib.contextmanager
+def quiet_stderr() -> Iterator[None]:
+    """Send file descriptor 2 (the in-process nodes' rcutils log lines) to a temp file."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+
+
+def _retry(what: str, attempt: Callable[[], Any], tries: int = 2) -> Any:
+    """Run ``attempt``; on a failure (a noisy machine, DDS hiccup) try once more."""
+    for n in range(tries):
+        try:
+            return attempt()
+        except Exception as err:  # the report says what failed; the run goes on
+            if n == tries - 1:
+                raise
+            print(f'    ({what} failed: {str(err).splitlines()[0] if str(err) else err!r}; '
+                  f'retrying)', flush=True)
+    return None
+
+
+# -- 1. model core -------------------------------------------------------------------------
+
+
+class EulerPlant:
+    """Forward-Euler plant with Python floats: the plain baseline of the model core.
+
+    The derivative is :func:`servo_sim.core.plant.dynamics` written with floats (the friction
+    moment from :func:`servo_sim.core.plant.friction_torque`), ``substeps`` equal explicit
+    steps per tick; drive voltage, current limit and backlash as the Plant does them.
+    """
+
+    def __init__(self, params: Mapping[str, Any], substeps: int) -> None:
+        self.params = dict(params)
+        self.substeps = substeps
+        p = self.params
+        if not p['armature_inductance'] > 0.0:
+            raise ValueError('the Euler baseline needs armature_inductance > 0')
+        self.i = self.omega_m = self.z = self.omega_s = 0.0
+        self.theta_s = float(p['initial_position'])
+        self.theta_m = self.theta_s * p['gear_ratio']
+
+    def derivative(self, i: float, w: float, z: float, u: float,
+                   m_r: float) -> tuple[float, float, float, float]:
+        """(di, domega, dtheta, dz)/dt with floats; equals ``plant.dynamics``."""
+        p = self.params
+        m_f, dz = friction_torque(w, z, p)
+        di = (u - p['armature_resistance'] * i - p['back_emf_constant'] * w) \
+            / p['armature_inductance']
+        dw = (p['torque_constant'] * i - m_r - m_f - damping(p) * w) / inertia(p)
+        return di, dw, w, dz
+
+    def advance(self, u_cmd: float, dt_ns: int, disturbance: float = 0.0) -> None:
+        """Hold ``u_cmd`` [V] over ``dt_ns`` [ns] with ``substeps`` Euler steps."""
+        p = self.params
+        u = drive_voltage(u_cmd, p)
+        m_r = p['load_torque'] + disturbance
+        h = dt_ns * 1e-9 / self.substeps
+        r, l_a, km, ke = (p['armature_resistance'], p['armature_inductance'],
+                          p['torque_constant'], p['back_emf_constant'])
+        inv_j, b = 1.0 / inertia(p), damping(p)
+        gear = p['gear_ratio']
+        half = p['backlash.half_width'] if p['backlash.enabled'] else -1.0
+        imax = p['saturation.current_limit'] if p['saturation.enabled'] else 0.0
+        i, w, th, z = self.i, self.omega_m, self.theta_m, self.z
+        th_s, w_s = self.theta_s, self.omega_s
+        for _ in range(self.substeps):
+            m_f, dz = friction_torque(w, z, p)
+            di = (u - r * i - ke * w) / l_a
+            dw = (km * i - m_r - m_f - b * w) * inv_j
+            th += h * w
+            i += h * di
+            w += h * dw
+            z += h * dz
+            if imax > 0.0 and abs(i) > imax:
+                i = math.copysign(imax, i)
+            th_g = th / gear
+            if half < 0.0:
+                th_s, w_s = th_g, w / gear
+            else:
+                th_s, dragged = play(th_g, th_s, half)
+                w_s = w / gear if dragged else 0.0
+        self.i, self.omega_m, self.theta_m, self.z = i, w, th, z
+        self.theta_s, self.omega_s = th_s, w_s
+
+
+@dataclass(frozen=True)
+class EulerStep:
+    """The Euler step chosen for the preset and the bounds it satisfies."""
+
+    h: float                 #: step [s]
+    substeps: int            #: steps per tick
+    omega_max: float         #: largest |omega_m| of the reference run x margin [rad/s]
+    relaxation_rate: float   #: a_max = lambda_0 omega_max / g(omega_max) [1/s]
+    h_presliding: float      #: stability bound of the presliding spring-damper [s]
+    h_electrical: float      #: stability bound of the armature circuit [s]
+
+
+def euler_step(params: Mapping[str, Any], omega_max: float, ts_ns: int) -> EulerStep:
+    """Pick the forward-Euler step for ``params`` (see README_bench.md, "Euler baseline").
+
+    Forward Euler on dz/dt = omega - a z (a = lambda_0 |omega| / g(omega), the bristle
+    relaxation rate) multiplies z by (1 - h a): stable for h a < 2, monotone (z does not
+    overshoot its steady state g/lambda_0) for h a <= 1; we take h a_max <= 1 with a_max at
+    the run's largest speed.  The presliding spring (omega_n = sqrt(lambda_0/J), damping
+    lambda_1 + B) needs h < (lambda_1 + B)/lambda_0, the armature h < 2 L/R; h is the tick
+    divided by an integer number of steps, below all three bounds (the last two halved).
+    """
+    omega = 1.1 * omega_max
+    lam0 = params['friction.bristle_stiffness']
+    lugre = params['friction.model'] == 'lugre'
+    rate = lam0 * omega / stribeck_curve(omega, params) if lugre else 0.0
+    c = damping(params) + params['friction.viscous']
+    h_pre = (params['friction.bristle_damping'] + c) / lam0 if lugre else math.inf
+    h_el = 2.0 * params['armature_inductance'] / params['armature_resistance']
+    bound = min(1.0 / rate if rate > 0 else math.inf, 0.5 * h_pre, 0.5 * h_el)
+    ts = ts_ns * 1e-9
+    steps = max(1, math.ceil(ts / bound))
+    return EulerStep(ts / steps, steps, omega, rate, h_pre, h_el)
+
+
+def _derivative_check(params: Mapping[str, Any]) -> float:
+    """Largest relative difference of EulerPlant.derivative vs plant.dynamics (states)."""
+    plant = EulerPlant(params, 1)
+    worst = 0.0
+    rng = random.Random(1)
+    for _ in range(20):
+        i, w, z, u = (rng.uniform(-5, 5), rng.uniform(-300, 300), rng.uniform(-2e-6, 2e-6),
+                      rng.uniform(-20, 20))
+        ours = plant.derivative(i, w, z, u, params['load_torque'])
+        ref = dynamics(0.0, [i, w, 0.0, z], [u], params)
+        for a, b in zip(ours, ref):
+            worst = max(worst, abs(a - b) / max(abs(b), 1e-12))
+    return worst
+
+
+def _time_simulate(config: Config, repeat: int) -> tuple[float, engine.Trace]:
+    """Best wall time [s] of ``engine.simulate(config)`` over ``repeat`` runs."""
+    best, trace = math.inf, None
+    for _ in range(repeat):
+        start = time.perf_counter()
+        trace = engine.simulate(config)
+        best = min(best, time.perf_counter() - start)
+    assert trace is not None
+    return best, trace
+
+
+def _euler_window(config: Config, trace: engine.Trace, step: EulerStep,
+                  ticks: int) -> tuple[int, int, float, float, float]:
+    """Run the loop with the Euler plant over ``ticks`` ticks from the step.
+
+    Returns (first tick, ticks run, wall [s], max |theta_s - simulate's theta_s| and max
+    |theta_m - simulate's theta_m| / gear ratio [rad] over the window).  Before the step the
+    run is at rest with zero input (checked), where an Euler step is the identity, so the
+    window starts from that exact state.
+    """
+    ref = trace['reference']
+    first = int(np.argmax(ref != 0.0)) if np.any(ref != 0.0) else 0
+    signals = trace.signals
+    at_rest = all(not np.any(signals[name][:first + 1]) for name in
+                  ('theta_s', 'omega_m', 'current')) and not np.any(signals['u_drive'][:first])
+    if first and not at_rest:
+        first = 0  # not at rest before the step: run from the start
+    loop = engine.Loop(config)
+    plant = EulerPlant(config[PLANT], step.substeps)
+    loop.plant = plant  # type: ignore[assignment]
+    ts = loop.ts_ns
+    for k in range(first):
+        loop.tick(k * ts)  # the blocks see the rest state; the plant stays at rest exactly
+    end = min(first + ticks, len(trace) - 1)
+    theta_s, theta_m = trace['theta_s'], trace['theta_m']
+    gear = config[PLANT]['gear_ratio']
+    worst_s = worst_g = wall = 0.0
+    for k in range(first, end):
+        start = time.perf_counter()
+        row = loop.tick(k * ts)
+        plant.advance(row[-1], ts)
+        wall += time.perf_counter() - start
+        worst_s = max(worst_s, abs(plant.theta_s - float(theta_s[k + 1])))
+        worst_g = max(worst_g, abs(plant.theta_m - float(theta_m[k + 1])) / gear)
+    return first, end - first, wall, worst_s, worst_g
+
+
+def bench_model(report: Report, settings: Settings, config: Config, preset: str) -> None:
+    """Section 1: model core speed, Euler baseline, Plant.advance, substeps convergence."""
+    out = report.section('model_core', f'1. Model core ({preset}: friction '
+                         f'{config[PLANT]["friction.model"]}, backlash '
+                         f'{"on" if config[PLANT]["backlash.enabled"] else "off"}, '
+                         f'{config[PLANT]["rate_hz"]:g} Hz, substeps '
+                         f'{config[PLANT]["substeps"]})')
+    ts = tick_ns(config[PLANT]['rate_hz'])
+    sim_s = engine.duration_ticks(config) * ts * 1e-9
+    wall, trace = _time_simulate(config, settings.repeat)
+    ticks = len(trace) - 1
+    speed = sim_s / wall
+    out.update(sim_s=sim_s, simulate_wall_s=wall, simulate_x_realtime=speed,
+               simulate_us_per_tick=wall / ticks * 1e6)
+
+    # forward-Euler baseline
+    step = euler_step(config[PLANT], float(np.max(np.abs(trace['omega_m']))), ts)
+    first, e_ticks, e_wall, e_err, e_err_g = _euler_window(config, trace, step,
+                                                           settings.euler_ticks)
+    e_sim = e_ticks * ts * 1e-9
+    e_speed = e_sim / e_wall
+    deriv = _derivative_check(config[PLANT])
+    out.update(euler_h_s=step.h, euler_steps_per_tick=step.substeps,
+               euler_window_start_s=first * ts * 1e-9, euler_window_s=e_sim,
+               euler_wall_s=e_wall, euler_x_realtime=e_speed,
+               euler_us_per_step=e_wall / (e_ticks * step.substeps) * 1e6,
+               euler_max_dtheta_s_vs_simulate_rad=e_err,
+               euler_max_dtheta_g_vs_simulate_rad=e_err_g,
+               euler_relaxation_rate_max=step.relaxation_rate, euler_omega_max=step.omega_max,
+               euler_h_presliding_bound_s=step.h_presliding,
+               euler_h_electrical_bound_s=step.h_electrical,
+               euler_derivative_vs_dynamics_rel=deriv)
+    e_tick_us = e_wall / e_ticks * 1e6
+    report.row(f'engine.simulate, {sim_s:g} s sim (best of {settings.repeat})',
+               f'{_num(speed)} x RT', f'Euler {_num(e_speed)} x RT', f'{_num(speed / e_speed)} x',
+               f'{_num(wall * 1e3)} ms wall, {_num(wall / ticks * 1e6)} us/tick')
+    report.row('Euler vs simulate over the window: max |dtheta_s|', f'{e_err:.2e} rad', '', '',
+               f'gear angle theta_m/I: {e_err_g:.2e} rad')
+    report.note(f'Euler baseline: h = {step.h:.3g} s = tick/{step.substeps}: h*a_max = '
+                f'{step.h * step.relaxation_rate:.2f} <= 1, a_max = lambda0*|w|/g(w) = '
+                f'{step.relaxation_rate:.3g} 1/s (bristle relaxation) at |w| = '
+                f'{step.omega_max:.0f} rad/s = 1.1 x the run\'s max;')
+    report.note(f'  also below the presliding bound {step.h_presliding:.2g} s and the armature '
+                f'bound {step.h_electrical:.2g} s; {e_tick_us / step.substeps:.2f} us/step; '
+                f'derivative = plant.dynamics to {deriv:.0e} rel.')
+    report.note(f'  sim window: {e_ticks} tick(s) = {e_sim:g} s from the step at '
+                f't = {first * ts * 1e-9:g} s (at rest before it, where an Euler step is exact), '
+                f'not the whole {sim_s:g} s (~{e_tick_us * ticks * 1e-6 / 60:.0f} min)')
+
+    # Plant.advance alone, fed the recorded drive commands
+    plant = Plant(config[PLANT])
+    commands = [float(v) for v in trace['u_drive'][:-1]]
+    times = np.empty(len(commands))
+    clock = time.perf_counter_ns
+    for k, u in enumerate(commands):
+        t0 = clock()
+        plant.advance(u, ts)
+        times[k] = clock() - t0
+    us = times * 1e-3
+    out.update(plant_advance_us_mean=float(us.mean()), plant_advance_us_p50=float(
+        np.percentile(us, 50)), plant_advance_us_p99=float(np.percentile(us, 99)))
+    report.row('Plant.advance per tick (mean)', f'{_num(float(us.mean()))} us',
+               f'Euler {_num(e_tick_us)} us', f'{_num(e_tick_us / us.mean())} x',
+               f'p50 {_num(float(np.percentile(us, 50)))}, p99 '
+               f'{_num(float(np.percentile(us, 99)))} us; '
+               f'{_num(float(us.mean()) / (wall / ticks * 1e6) * 100)} % of a simulate tick')
+
+    # substeps convergence
+    n = int(config[PLANT]['substeps'])
+    fine = {node: dict(values) for node, values in config.items()}
+    fine[PLANT]['substeps'] = 2 * n
+    trace2 = engine.simulate(fine)
+    diff = float(np.max(np.abs(trace2['theta_s'] - trace['theta_s'])))
+    out.update(substeps=n, substeps_max_dtheta_s_rad=diff)
+    report.row(f'substeps {n} vs {2 * n}: max |dtheta_s| over the run', f'{diff:.2e} rad', '',
+               '', 'SPEC: converged to <= 1e-6 rad')
+
+
+# -- 2. lockstep node graph ----------------------------------------------------------------
+
+
+def _graph_run(config: Config, preset: str, *, single: bool, duration: float,
+               domains: Domains, workdir: Path) -> dict[str, float]:
+    """One experiment run through the Runner; loop-phase figures."""
+    from servo_sim.cli.experiment import Runner
+    with domains.fresh() as (domain, namespace):
+        out = workdir / f'graph_{"sp" if single else "mp"}_{domain}'
+        runner = Runner(name=preset, config=config, out=out, duration=duration,
+                        single_process=single, namespace=namespace, progress=False)
+        with quiet_stderr():
+            result = runner.run()
+    shutil.rmtree(out, ignore_errors=True)
+    ticks = runner.ticks
+    loop_s = getattr(result, 'loop_s', 0.0) or 0.0
+    measured = loop_s if loop_s > 0 else result.wall_s
+    return {'ticks': ticks, 'loop_s': measured, 'wall_s': result.wall_s,
+            'drain_s': getattr(result, 'drain_s', float('nan')),
+            'loop_only': loop_s > 0, 'ticks_per_s': ticks / measured}
+
+
+def _ring_run(*, processes: bool, ticks: int, domains: Domains) -> dict[str, float]:
+    from servo_sim.cli.bench_ring import Ring
+    with domains.fresh() as (_, namespace):
+        result = Ring(ticks=ticks, processes=processes, namespace=namespace).run()
+    return {'ticks': result.ticks, 'loop_s': result.loop_s, 'ticks_per_s': result.ticks_per_s}
+
+
+def bench_graph(report: Report, settings: Settings, config: Config, preset: str,
+                domains: Domains) -> dict[str, float]:
+    """Section 2: lockstep ticks/s of the graph (with recorder) vs the floor ring."""
+    from servo_sim.cli.bench_ring import count_hops
+    hops = count_hops()
+    out = report.section('graph', f'2. Lockstep node graph with the recorder ({preset}), '
+                         f'{settings.graph_duration:g} s sim per run, best of '
+                         f'{settings.repeat}')
+    out['hops'] = {'critical_path': list(hops.critical_path),
+                   'critical_hops': hops.critical_hops, 'publishes': hops.publishes,
+                   'deliveries': hops.deliveries, 'loop_deliveries': hops.loop_deliveries}
+    report.note(f'one tick = {hops.publishes} messages published, {hops.deliveries} '
+                f'deliveries ({hops.loop_deliveries} to loop nodes, '
+                f'{hops.deliveries - hops.loop_deliveries} to recorder + runner monitor); '
+                f'critical path {hops.critical_hops} hops: ' + ' -> '.join(hops.critical_path))
+    report.note('floor ring: the same nodes, topics, QoS, fan-out, raw JointState bytes and '
+                'executor; each node forwards pre-encoded bytes, no model, no bag')
+    ticks = round(settings.graph_duration * config[PLANT]['rate_hz'])
+    workdir = Path(tempfile.mkdtemp(prefix='servo_bench_'))
+    rates: dict[str, float] = {}
+    try:
+        for key, single, goal, label in (
+                ('single_process', True, GOAL_SINGLE_PROCESS, '--single-process'),
+                ('processes', False, GOAL_PROCESSES, 'separate processes')):
+            graph: list[dict[str, float]] = []
+            ring: list[dict[str, float]] = []
+            errors: list[str] = []
+            for _ in range(settings.repeat):  # interleaved: graph, ring, graph, ring ...
+                for runs, attempt in (
+                        (graph, lambda: _graph_run(config, preset, single=single,
+                                                   duration=settings.graph_duration,
+                                                   domains=domains, workdir=workdir)),
+                        (ring, lambda: _ring_run(processes=not single, ticks=ticks,
+                                                 domains=domains))):
+                    try:
+                        runs.append(_retry(label, attempt))
+                    except Exception as err:  # reported below; other figures go on
+                        errors.append(str(err).splitlines()[0] if str(err) else repr(err))
+            g = _best([r['ticks_per_s'] for r in graph])
+            f = _best([r['ticks_per_s'] for r in ring])
+            ratio = f / g if graph and ring else float('nan')
+            rates[key] = g
+            out[key] = {'graph_ticks_per_s': g, 'floor_ticks_per_s': f, 'floor_over_graph': ratio,
+                        'goal_ticks_per_s': goal, 'goal_floor_ratio': GOAL_FLOOR_RATIO,
+                        'graph_runs': graph, 'floor_runs': ring, 'errors': errors}
+            loop_only = all(r.get('loop_only') for r in graph)
+            meets = ('goal met' if g >= goal and ratio <= GOAL_FLOOR_RATIO else
+                     'goal missed' if graph and ring else '')
+            report.row(f'{label}: ticks/s (graph vs floor)', _num(g), f'floor {_num(f)}',
+                       f'{_num(ratio)} x',
+                       f'goal >= {goal:.0f} and <= {GOAL_FLOOR_RATIO:g}x floor: {meets}'
+                       + ('' if loop_only else ' (wall incl. start-up: Result has no loop_s)'))
+            if graph:
+                drains = [r['drain_s'] for r in graph if math.isfinite(r.get('drain_s', math.nan))]
+                report.note(f'{label}: graph runs ' + ', '.join(
+                    _num(r['ticks_per_s']) for r in graph) + ' ticks/s; floor runs ' + ', '.join(
+                    _num(r['ticks_per_s']) for r in ring) + ' ticks/s'
+                    + (f'; recorder drain after the last tick {max(drains):.2f} s'
+                       if drains else ''))
+            for err in errors:
+                report.note(f'{label}: failed run: {err}')
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+    return rates
+
+
+# -- 3. real-time mode ---------------------------------------------------------------------
+
+
+def _percentiles(values_us: np.ndarray) -> dict[str, float]:
+    if not len(values_us):
+        return {'p50_us': float('nan'), 'p99_us': float('nan'), 'max_us': float('nan')}
+    return {'p50_us': float(np.percentile(values_us, 50)),
+            'p99_us': float(np.percentile(values_us, 99)), 'max_us': float(values_us.max())}
+
+
+def deadline_loop(period_ns: int, duration_s: float) -> dict[str, float]:
+    """Plain Python deadline-sleep loop (the plant's real-time loop without ROS or model).
+
+    Sleeps to absolute deadlines; a late period is caught up, not skipped, and counts as a
+    deadline miss when it starts more than one period late (the plant's definition).
+    """
+    clock = time.monotonic_ns
+    n = max(1, round(duration_s * 1e9 / period_ns))
+    periods = np.empty(n)
+    lateness = np.empty(n)
+    misses = 0
+    last = clock()
+    deadline = last + period_ns
+    for k in range(n):
+        delay = deadline - clock()
+        if delay > 0:
+            time.sleep(delay * 1e-9)
+        now = clock()
+        late = now - deadline
+        if late > period_ns:
+            misses += 1
+        periods[k] = now - last
+        lateness[k] = late
+        last = now
+        deadline += period_ns
+    return {'ticks': n, 'deadline_misses': misses, 'miss_rate': misses / n,
+            **{f'period_{k}': v for k, v in _percentiles(periods * 1e-3).items()},
+            **{f'lateness_{k}': v for k, v in _percentiles(lateness * 1e-3).items()}}
+
+
+def rcl_timer(period_ns: int, duration_s: float, domains: Domains) -> dict[str, float]:
+    """An rcl wall timer at 1/period on the servo_sim executor: callbacks vs periods."""
+    import rclpy
+
+    from servo_sim.nodes.runtime import make_executor
+    with domains.fresh():
+        rclpy.init(args=[])
+        node = None
+        executor = None
+        try:
+            node = rclpy.create_node('bench_timer')
+            stamps: list[int] = []
+            timer = node.create_timer(period_ns * 1e-9, lambda: stamps.append(
+                time.monotonic_ns()))
+            executor = make_executor()
+            executor.add_node(node)
+            start = time.monotonic_ns()
+            end = start + int(duration_s * 1e9)
+            while time.monotonic_ns() < end:
+                executor.spin_once(timeout_sec=0.1)
+            elapsed = time.monotonic_ns() - start
+            timer.cancel()
+        finally:
+            if node is not None:
+                if executor is not None:
+                    executor.remove_node(node)
+                node.destroy_node()
+            rclpy.try_shutdown()
+    expected = elapsed // period_ns
+    got = len(stamps)
+    periods = np.diff(np.array(stamps, dtype=np.int64)) * 1e-3 if got > 1 else np.array([])
+    late = int(np.sum(periods > 2e-3 * period_ns)) if len(periods) else 0
+    return {'expected': int(expected), 'callbacks': got,
+            'skipped': int(max(0, expected - got)),
+            'skipped_rate': max(0, expected - got) / expected if expected else float('nan'),
+            'gaps_over_2_periods': late,
+            **{f'period_{k}': v for k, v in _percentiles(periods).items()}}
+
+
+def _diagnostics(bag: Path) -> dict[str, float]:
+    """Values of the last plant diagnostics recorded in ``bag``."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+
+    from servo_sim.bag.reader import BagReader
+    last: dict[str, float] = {}
+    with BagReader(bag) as reader:
+        for msg in reader.messages():
+            if not msg.topic.endswith('/diagnostics'):
+                continue
+            array = deserialize_message(msg.data, DiagnosticArray)
+            for status in array.status:
+                values: dict[str, float] = {}
+                for kv in status.values:
+                    with contextlib.suppress(ValueError):
+                        values[kv.key] = float(kv.value)
+                if 'tick' in values:
+                    last = values
+    return last
+
+
+def _realtime_run(config: Config, preset: str, duration: float, domains: Domains,
+                  workdir: Path) -> dict[str, float]:
+    from servo_sim.cli.experiment import Runner
+    with domains.fresh() as (domain, namespace):
+        out = workdir / f'realtime_{domain}'
+        Runner(name=preset, config=config, out=out, duration=duration, mode='realtime',
+               namespace=namespace, progress=False).run()
+    values = _diagnostics(out)
+    shutil.rmtree(out, ignore_errors=True)
+    if not values:
+        raise RuntimeError('no plant diagnostics in the real-time bag')
+    return values
+
+
+def bench_realtime(report: Report, settings: Settings, config: Config, preset: str,
+                   domains: Domains) -> None:
+    """Section 3: real-time mode at the preset's rate vs a sleep loop and an rcl timer."""
+    rate = config[PLANT]['rate_hz']
+    period = tick_ns(rate)
+    duration = settings.realtime_duration
+    out = report.section('realtime', f'3. Real-time mode at {rate:g} Hz ({preset}, separate '
+                         f'processes, {duration:g} s)')
+    workdir = Path(tempfile.mkdtemp(prefix='servo_bench_rt_'))
+    try:
+        try:
+            graph = _retry('realtime run', lambda: _realtime_run(
+                config, preset, duration, domains, workdir))
+        except Exception as err:
+            graph = {}
+            report.failed('experiment --mode realtime', err)
+            out['error'] = str(err)
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+    sleep = deadline_loop(period, duration)
+    timer = rcl_timer(period, duration, domains)
+    out.update(graph=graph, sleep_loop=sleep, rcl_timer=timer)
+    if graph:
+        ticks = graph.get('tick', float('nan'))
+        misses = graph.get('deadline_misses', float('nan'))
+        rate_g = misses / ticks if ticks else float('nan')
+        graph['miss_rate'] = rate_g
+        report.row('deadline misses (> 1 period late)',
+                   f'{misses:.0f}/{ticks:.0f} = {100 * rate_g:.2f} %',
+                   f'sleep loop {100 * sleep["miss_rate"]:.2f} %', '',
+                   f'rcl timer: {timer["skipped"]} of {timer["expected"]} periods skipped '
+                   f'({100 * timer["skipped_rate"]:.2f} %)')
+        for key, what in (('period', 'period'), ('latency', 'loop latency (publish -> cmd)')):
+            for q in ('p50', 'p99'):
+                value = graph.get(f'{key}_{q}_us', float('nan'))
+                if key == 'period':
+                    base = (f'sleep {_num(sleep[f"period_{q}_us"])} / timer '
+                            f'{_num(timer[f"period_{q}_us"])}')
+                else:
+                    base = f'sleep lateness {_num(sleep[f"lateness_{q}_us"])}'
+                report.row(f'{what} {q}', f'{_num(value)} us', base)
+        report.note(f'plant diagnostics cover ticks 0..{ticks:.0f} (last diagnostics in the '
+                    f'bag, published 1/s); a miss = a period starting > 1 period late '
+                    f'(caught up, not skipped)')
+    else:
+        report.row('sleep loop: deadline misses', f'{100 * sleep["miss_rate"]:.2f} %')
+    report.note(f'sleep loop: period p50/p99 {_num(sleep["period_p50_us"])}/'
+                f'{_num(sleep["period_p99_us"])} us, wake-up lateness p50/p99 '
+                f'{_num(sleep["lateness_p50_us"])}/{_num(sleep["lateness_p99_us"])} us; '
+                f'rcl timer: {timer["callbacks"]} callbacks for {timer["expected"]} periods, '
+                f'period p50/p99 {_num(timer["period_p50_us"])}/{_num(timer["period_p99_us"])} us,'
+                f' {timer["gaps_over_2_periods"]} gaps > 2 periods')
+
+
+# -- 4. recorder ---------------------------------------------------------------------------
+
+
+def _loop_messages(trace: engine.Trace, ticks: int) -> list[tuple[int, bytes, int]]:
+    """(topic index, CDR bytes, stamp) of ``ticks`` ticks of the 8 loop topics, realistic
+    values from a simulated run (the bytes the graph's nodes publish)."""
+    from servo_sim.core.cdr import encode_clock, encode_joint_state
+    names = ('joint1',)
+    s = trace.signals
+    n = len(trace)
+    out: list[tuple[int, bytes, int]] = []
+    for k in range(ticks):
+        j = k % n
+        stamp = int(k * (trace.t_ns[1] - trace.t_ns[0]) if n > 1 else k)
+        e = encode_joint_state
+        msgs = (
+            encode_clock(stamp),
+            e(stamp_ns=stamp, names=names, position=(s['theta_s'][j],),
+              velocity=(s['omega_s'][j],)),
+            e(stamp_ns=stamp, names=names, position=(s['theta_m'][j],),
+              velocity=(s['omega_m'][j],), effort=(s['current'][j],)),
+            e(stamp_ns=stamp, names=names, position=(s['reference'][j],)),
+            e(stamp_ns=stamp, names=names, position=(s['theta_meas'][j],),
+              velocity=(s['omega_meas'][j],)),
+            e(stamp_ns=stamp, names=names, position=(), effort=(s['u_controller'][j],)),
+            e(stamp_ns=stamp, names=names, position=(), effort=(s['u_lead'][j],)),
+            e(stamp_ns=stamp, names=names, position=(), effort=(s['u_drive'][j],)),
+        )
+        out.extend((index, data, stamp) for index, data in enumerate(msgs))
+    return out
+
+
+def bagwriter_rate(messages: list[tuple[int, bytes, int]], compression: str = 'zstd') -> float:
+    """Messages per second BagWriter.write sustains (bag creation excluded, finish included)."""
+    from servo_sim.bag.writer import BagWriter
+    from servo_sim.nodes.recorder import LOOP_TOPICS
+    workdir = Path(tempfile.mkdtemp(prefix='servo_bench_bag_'))
+    try:
+        writer = BagWriter(workdir / 'bag', compression=compression, overwrite=True)
+        channels = [writer.add_topic(f'/bench{name}' if name.startswith('/')
+                                     else f'/bench/{name}', type_name)
+                    for name, _, type_name in LOOP_TOPICS]
+        write = writer.write
+        start = time.perf_counter()
+        for index, data, stamp in messages:
+            write(channels[index], data, stamp)
+        writer.finish()
+        return len(messages) / (time.perf_counter() - start)
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+
+
+def bench_recorder(report: Report, settings: Settings, trace: engine.Trace,
+                   rates: Mapping[str, float]) -> None:
+    """Section 4: BagWriter.write messages/s vs the graph's own message rate."""
+    out = report.section('recorder', '4. Recorder: BagWriter.write (in-process, JointState/'
+                         'Clock from a simulated run, zstd)')
+    messages = _loop_messages(trace, settings.recorder_ticks)
+    samples = [bagwriter_rate(messages) for _ in range(settings.repeat)]
+    best = _best(samples)
+    out.update(bagwriter_msgs_per_s=best, samples=samples, messages=len(messages))
+    for key, label in (('processes', 'separate processes'),
+                       ('single_process', '--single-process')):
+        graph = rates.get(key, float('nan')) * LOOP_TOPIC_COUNT
+        out[f'graph_{key}_msgs_per_s'] = graph
+        report.row(f'BagWriter.write vs graph ({label})', f'{_num(best)} msg/s',
+                   f'graph {_num(graph)} msg/s', f'{_num(best / graph)} x',
+                   f'headroom; graph = ticks/s x {LOOP_TOPIC_COUNT} loop topics')
+    report.note(f'{len(messages)} messages ({settings.recorder_ticks} ticks x '
+                f'{LOOP_TOPIC_COUNT} topics), best of {settings.repeat}; per message '
+                f'{1e6 / best:.1f} us')
+
+
+# -- main ----------------------------------------------------------------------------------
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='servo_benchmark',
+                                     description=__doc__.split('\n')[0])
+    parser.add_argument('--quick', action='store_true',
+                        help='short smoke run (about half a minute)')
+    parser.add_argument('--json', type=Path, metavar='PATH', help='write the figures here')
+    parser.add_argument('--preset', default='full_kp30', help='preset (default full_kp30)')
+    parser.add_argument('--repeat', type=int, help='repetitions per measurement (best '
+                        'reported; default 3, --quick 1)')
+    parser.add_argument('--domain-base', type=int, help='first ROS_DOMAIN_ID to use (each '
+                        'graph gets the next one; default random in 1..101)')
+    parser.add_argument('--sections', default='model,graph,realtime,recorder',
+                        help='comma-separated subset of model,graph,realtime,recorder')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``servo_benchmark``."""
+    args = _parser().parse_args(argv)
+    from servo_sim.errors import ServoSimError
+    from servo_sim.presets import load
+    settings = Settings.of(args.quick, args.repeat)
+    sections = set(args.sections.split(','))
+    try:
+        preset, config = load(args.preset)
+    except ServoSimError as err:
+        print(f'servo_benchmark: {err}', file=sys.stderr)
+        return 1
+    report = Report()
+    domains = Domains(args.domain_base)
+    started = time.monotonic()
+    report.data['machine'] = {'cpus': os.cpu_count(), 'load_avg_start': _load(),
+                              'python': sys.version.split()[0], 'quick': settings.quick,
+                              'preset': preset}
+    kind = 'quick smoke run' if settings.quick else 'full run'
+    print(f'servo_benchmark (pid {os.getpid()}): preset {preset}, {kind}, {os.cpu_count()} '
+          f'CPUs, load average {_load()} at start', flush=True)
+    failures = 0
+    trace = None
+    rates: dict[str, float] = {}
+    for name, run in (
+            ('model', lambda: bench_model(report, settings, config, preset)),
+            ('graph', lambda: rates.update(bench_graph(report, settings, config, preset,
+                                                       domains))),
+            ('realtime', lambda: bench_realtime(report, settings, config, preset, domains))):
+        if name not in sections:
+            continue
+        try:
+            run()
+        except Exception as err:  # one section failing must not hide the others
+            failures += 1
+            report.failed(f'section {name}', err)
+    if 'recorder' in sections:
+        try:
+            trace = engine.simulate(config)
+            bench_recorder(report, settings, trace, rates)
+        except Exception as err:
+            failures += 1
+            report.failed('section recorder', err)
+    for section in report.data.values():
+        for value in section.values() if isinstance(section, dict) else ():
+            if isinstance(value, dict) and value.get('errors'):
+                failures += 1
+    report.data['machine']['load_avg_end'] = _load()
+    report.data['machine']['wall_s'] = time.monotonic() - started
+    print(f'\nload average {_load()} at the end; {time.monotonic() - started:.0f} s in all. '
+          f'Figures on a loaded machine are noisy: compare with the baselines of the same run.',
+          flush=True)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report.data, indent=2, default=_json_default) + '\n')
+        print(f'figures written to {args.json}')
+    return 1 if failures else 0
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    return str(value)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,171 @@
+"""PNG figures of step experiments in the layout of the paper's Figs. 3, 6, 8 and 9.
+
+Pure matplotlib object API (``matplotlib.figure.Figure``, rendered by the Agg canvas): no
+pyplot, no display, no global state, so it runs headless and inside tests.  Times on the
+x axis in s (sim time of the recording), angles in rad.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from servo_sim.core.engine import Trace, simulate
+from servo_sim.core.metrics import StepInfo
+from servo_sim.params import (FRICTION_COMPENSATOR, LEAD_COMPENSATOR, P_CONTROLLER, PLANT,
+                              Config)
+
+#: Figure size of one panel [inch] and resolution [dpi].
+PANEL_SIZE = (6.4, 4.2)
+DPI = 110
+#: comparison figure -> file name (written next to the bags, see servo_sim.cli.report).
+COMPARISON_FILES = {
+    'fig3': 'fig3_saturation.png',
+    'fig6': 'fig6_friction.png',
+    'fig8': 'fig8_backlash.png',
+    'fig9': 'fig9_full.png',
+}
+#: Per-bag figure file name (inside the bag directory).
+RESPONSE_FILE = 'response.png'
+
+#: plant parameters switched off for the "linear (ideal) system" of Fig. 9.
+_NONLINEAR_OFF = {'friction.model': 'none', 'backlash.enabled': False,
+                  'dead_zone.enabled': False, 'saturation.enabled': False}
+
+
+class Curve(NamedTuple):
+    """One response to draw: its trace and a legend label."""
+
+    trace: Trace
+    label: str
+
+
+def linear_ideal_config(config: Config) -> Config:
+    """``config`` with every hard nonlinearity and both compensators switched off.
+
+    Keeps K_P, the motor, gear, load, encoder and step: the paper's "linear (ideal)
+    system" of Fig. 9 with the same proportional gain.
+    """
+    ideal = copy.deepcopy(config)
+    ideal[PLANT].update(_NONLINEAR_OFF)
+    ideal[LEAD_COMPENSATOR]['enabled'] = False
+    ideal[FRICTION_COMPENSATOR]['enabled'] = False
+    return ideal
+
+
+def linear_ideal(trace: Trace) -> Trace | None:
+    """Engine run of the linear ideal of a recording (same ticks); None without a config."""
+    if not trace.config:
+        return None
+    return simulate(linear_ideal_config(trace.config), ticks=len(trace) - 1)
+
+
+def _fmt(value: float, spec: str, unit: str) -> str:
+    return 'n/a' if not math.isfinite(value) else f'{format(value, spec)} {unit}'
+
+
+def metrics_text(info: StepInfo) -> str:
+    """Short multi-line summary of step metrics for a figure's text box."""
+    return '\n'.join((
+        f'rise {_fmt(info.rise_time, ".3f", "s")}',
+        f'settling {_fmt(info.settling_time, ".3f", "s")}',
+        f'overshoot {_fmt(info.overshoot, ".1f", "%")}',
+        f'ss error {_fmt(info.steady_state_error, "+.4f", "rad")}',
+    ))
+
+
+def _axes_response(ax: Any, curves: Sequence[Curve], *, title: str,
+                   info: StepInfo | None = None, styles: Sequence[dict] = ()) -> None:
+    """Draw the reference of the first curve and every curve's theta_s on ``ax``."""
+    first = curves[0].trace
+    ax.plot(first.t, first['reference'], color='black', linestyle='--', linewidth=1.0,
+            label=r'reference $\theta_i$')
+    for j, curve in enumerate(curves):
+        style = dict(styles[j]) if j < len(styles) else {}
+        style.setdefault('linewidth', 1.6)
+        ax.plot(curve.trace.t, curve.trace['theta_s'], label=curve.label, **style)
+    ax.set_xlabel('time t [s]')
+    ax.set_ylabel(r'load angle $\theta_s$ [rad]')
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.set_xlim(float(first.t[0]), float(first.t[-1]))
+    ax.legend(loc='lower right', fontsize='small')
+    if info is not None:
+        ax.text(0.02, 0.97, metrics_text(info), transform=ax.transAxes, va='top',
+                ha='left', fontsize='small', family='monospace',
+                bbox={'boxstyle': 'round', 'facecolor': 'white', 'alpha': 0.8})
+
+
+def _figure(panels: int) -> tuple[Any, list[Any]]:
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(PANEL_SIZE[0] * panels, PANEL_SIZE[1]), dpi=DPI,
+                 layout='constrained')
+    axes = fig.subplots(1, panels, sharey=True, squeeze=False)[0]
+    return fig, list(axes)
+
+
+def _save(fig: Any, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, format='png')
+    return path
+
+
+def response_figure(trace: Trace, info: StepInfo, *, name: str, path: Path) -> Path:
+    """One experiment: reference and theta_s overlaid, metrics in a text box."""
+    fig, (ax,) = _figure(1)
+    _axes_response(ax, [Curve(trace, r'response $\theta_s$')],
+                   title=f'{name}: step response', info=info)
+    return _save(fig, path)
+
+
+def fig3_saturation(linear: Trace, saturation: Trace, *, path: Path) -> Path:
+    """Fig. 3: the saturated response against the linear one, overlaid."""
+    limit = saturation.config.get(PLANT, {}).get('saturation.voltage_limit')
+    sat_label = 'with saturation' + (rf' ($|u_a| \leq$ {limit:g} V)' if limit else '')
+    fig, (ax,) = _figure(1)
+    _axes_response(ax, [Curve(linear, 'linear'), Curve(saturation, sat_label)],
+                   title='Fig. 3 - the effects of saturation',
+                   styles=({'color': 'tab:blue'}, {'color': 'tab:red'}))
+    return _save(fig, path)
+
+
+def side_by_side(panels: Sequence[tuple[str, Sequence[Curve], StepInfo]], *, title: str,
+                 path: Path) -> Path:
+    """Compared cases side by side, (a), (b), ...: one panel per (title, curves, metrics).
+
+    The last curve of a panel is the recorded response (solid blue); earlier ones are drawn
+    dash-dotted on top of it (e.g. the linear ideal).
+    """
+    fig, axes = _figure(len(panels))
+    for j, (ax, (panel_title, curves, info)) in enumerate(zip(axes, panels)):
+        styles = [{'color': 'tab:orange', 'linestyle': '-.', 'linewidth': 1.5, 'zorder': 3}
+                  for _ in curves[:-1]] + [{'color': 'tab:blue'}]
+        _axes_response(ax, curves, title=f'({chr(ord("a") + j)}) {panel_title}', info=info,
+                       styles=styles)
+        if j:
+            ax.set_ylabel('')
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def fig9_full(kp10: Trace, kp30: Trace, infos: tuple[StepInfo, StepInfo], *,
+              path: Path) -> Path:
+    """Fig. 9 a/b: friction + backlash, both compensated, with the linear ideal overlaid.
+
+    The ideal of each panel is the engine run of that bag's configuration with the
+    nonlinearities and compensators off (:func:`linear_ideal`), so it has the same K_P.
+    """
+    panels = []
+    for trace, info in zip((kp10, kp30), infos):
+        kp = trace.config.get(P_CONTROLLER, {}).get('kp', float('nan'))
+        curves = []
+        ideal = linear_ideal(trace)
+        if ideal is not None:
+            curves.append(Curve(ideal, 'linear (ideal)'))
+        curves.append(Curve(trace, 'nonlinear, compensated'))
+        panels.append((f'$K_P$ = {kp:g}', curves, info))
+    return side_by_side(panels, title='Fig. 9 - linear (ideal) and nonlinear compensated '
+                        'system', path=path)

@@ -1,0 +1,317 @@
+"""The recorder node (real processes): bags real tools read, Ctrl-C, SIGKILL, parameter changes.
+
+Synchronisation polls observable conditions (log lines, the bag file's contents); the only
+sleeps are the poll interval.  Loss bound of a SIGKILL (servo_sim.bag.writer): the writer
+flushes its open chunk every DEFAULT_CHUNK_MESSAGES (100) messages or DEFAULT_CHUNK_SIZE
+(64 KiB) of records, so a killed recorder loses at most the 99 messages of its open chunk.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from servo_sim.bag.reader import BagReader
+from servo_sim.bag.trace import embedded_config, read_trace
+from servo_sim.bag.writer import DEFAULT_CHUNK_MESSAGES
+from servo_sim.core.cdr import decode_joint_state
+from servo_sim.core.engine import SIGNALS, Change, simulate
+from servo_sim.errors import BagError
+
+from graph_support import exe, run_experiment
+
+#: every tick [rad, V] (SPEC §6)
+EXACT = 1e-9
+TS_NS = 1_000_000
+LOOP_TOPICS = ('/clock', '/joint_states', '/motor_state', '/reference', '/measured_joint_states',
+               '/controller_command', '/lead_command', '/drive_command')
+POLL_S = 0.05
+#: wall-time limits of the polls [s]: generous, the machine is shared
+START_TIMEOUT_S = 30.0
+RECORD_TIMEOUT_S = 60.0
+
+
+def _wait_for(condition: Callable[[], Any], what: str, timeout: float,
+              procs: tuple[subprocess.Popen, ...] = ()) -> Any:
+    """Poll ``condition`` until it returns a true value (fail on timeout or a dead process)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        for proc in procs:
+            assert proc.poll() is None, f'{proc.args[0]} exited with {proc.returncode} ' \
+                f'while waiting for {what}'
+        assert time.monotonic() < deadline, f'timed out after {timeout:g} s waiting for {what}'
+        time.sleep(POLL_S)
+
+
+def _start_recorder(out: Path, env: dict[str, str], log: Path) -> subprocess.Popen:
+    """A standalone ``recorder`` writing to ``out``, once it is recording."""
+    with open(log, 'wb') as fh:
+        proc = subprocess.Popen([exe('recorder'), '--ros-args', '-p', f'output:={out}'],
+                                env=env, stdout=fh, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL)
+    _wait_for(lambda: 'recording to' in log.read_text(errors='replace'),
+              'the recorder to start', START_TIMEOUT_S, (proc,))
+    return proc
+
+
+def _start_graph(out: Path, env: dict[str, str], duration: float, log: Path,
+                 preset: str = 'linear') -> subprocess.Popen:
+    """A node graph publishing in lockstep (``experiment --single-process``)."""
+    with open(log, 'wb') as fh:
+        return subprocess.Popen([exe('experiment'), preset, '--single-process', '--out',
+                                 str(out), '--duration', str(duration)], env=env, stdout=fh,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
+
+def _stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 30.0) -> int:
+    """Send ``sig`` (if still running) and wait; kill on timeout."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        return proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        raise
+
+
+def _file_count(bag: Path) -> int:
+    """Messages readable in the (possibly unfinished) bag file right now (0 if none yet)."""
+    try:
+        with BagReader(bag) as reader:
+            return reader.message_count
+    except BagError:
+        return 0
+
+
+def _loop_stamps(bag: Path) -> dict[str, list[int]]:
+    """Header stamps [ns] per loop topic, in file order (checks log time == stamp)."""
+    out: dict[str, list[int]] = {topic: [] for topic in LOOP_TOPICS}
+    with BagReader(bag) as reader:
+        for msg in reader.messages(LOOP_TOPICS):
+            if msg.topic == '/clock':
+                stamp = msg.log_time_ns
+            else:
+                stamp = decode_joint_state(msg.data).stamp_ns
+                assert stamp == msg.log_time_ns, msg.topic
+            out[msg.topic].append(stamp)
+    return out
+
+
+def _assert_contiguous(stamps: list[int], topic: str, start: int | None = None) -> None:
+    """Consecutive ticks, each once (from tick ``start`` if given)."""
+    assert stamps, f'{topic}: nothing recorded'
+    ticks = np.asarray(stamps) // TS_NS
+    if start is not None:
+        assert ticks[0] == start, topic
+    np.testing.assert_array_equal(np.diff(ticks), 1, err_msg=topic)
+
+
+def _rosbags_read(bag: Path) -> tuple[dict[str, int], dict[str, dict[int, Any]]]:
+    """(msgcount per topic from metadata.yaml, {topic: {stamp: message}}) via rosbags."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    decoded: dict[str, dict[int, Any]] = {}
+    with Reader(bag) as reader:
+        counts = {name: topic.msgcount for name, topic in reader.topics.items()}
+        for conn, log_time, raw in reader.messages():
+            msg = store.deserialize_cdr(raw, conn.msgtype)   # every topic, every message
+            decoded.setdefault(conn.topic, {})[log_time] = msg
+    return counts, decoded
+
+
+# --- a graph recording and the tools outside the project ------------------------------
+def test_graph_bag_opens_with_rosbags_and_mcap(ros_env, tmp_path):
+    out = tmp_path / 'full_kp30'
+    ticks = 1000
+    done = run_experiment(['full_kp30', '--out', str(out), '--duration', '1.0'], ros_env)
+    assert done.returncode == 0, done.stderr
+    metadata = yaml.safe_load((out / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    config = embedded_config(metadata['custom_data'])
+    assert config is not None and config['p_controller']['kp'] == 30.0
+    engine = simulate(config, ticks=ticks)
+
+    # rosbags: metadata.yaml lists every topic with the right count; CDR deserializes
+    counts, by_rosbags = _rosbags_read(out)
+    for topic in LOOP_TOPICS:
+        assert counts[topic] == ticks + 1, topic
+        assert len(by_rosbags[topic]) == ticks + 1, topic  # one message per tick, none lost
+    assert sum(counts.values()) == metadata['message_count']
+    theta = np.array([by_rosbags['/joint_states'][t].position[0] for t in engine.t_ns])
+    drive = np.array([by_rosbags['/drive_command'][t].effort[0] for t in engine.t_ns])
+    np.testing.assert_allclose(theta, engine['theta_s'], rtol=0, atol=EXACT)
+    np.testing.assert_allclose(drive, engine['u_drive'], rtol=0, atol=EXACT)
+
+    # mcap + mcap_ros2: the same values, the embedded configuration in a metadata record
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    theta_mcap: dict[int, float] = {}
+    drive_mcap: dict[int, float] = {}
+    seen: dict[str, int] = {}
+    with open(next(out.glob('*.mcap')), 'rb') as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        records = {m.name: m.metadata for m in reader.iter_metadata()}
+        for _, channel, message, decoded in reader.iter_decoded_messages():
+            seen[channel.topic] = seen.get(channel.topic, 0) + 1
+            if channel.topic == '/joint_states':
+                theta_mcap[message.log_time] = decoded.position[0]
+            elif channel.topic == '/drive_command':
+                drive_mcap[message.log_time] = decoded.effort[0]
+    assert {t: seen[t] for t in LOOP_TOPICS} == {t: ticks + 1 for t in LOOP_TOPICS}
+    np.testing.assert_allclose([theta_mcap[t] for t in engine.t_ns], engine['theta_s'],
+                               rtol=0, atol=EXACT)
+    np.testing.assert_allclose([drive_mcap[t] for t in engine.t_ns], engine['u_drive'],
+                               rtol=0, atol=EXACT)
+    assert records['servo_sim']['servo_sim.config'] == metadata['custom_data'][
+        'servo_sim.config']
+
+    # the embedded configuration re-runs exactly: every recorded signal, every tick
+    recorded = read_trace(out)
+    np.testing.assert_array_equal(recorded.t_ns, engine.t_ns)
+    for name in SIGNALS:
+        np.testing.assert_allclose(recorded[name], engine[name], rtol=0, atol=EXACT,
+                                   err_msg=name)
+
+
+# --- Ctrl-C and SIGKILL of a standalone recorder ------------------------------------------
+def test_sigint_closes_the_bag_while_the_graph_publishes(ros_env, tmp_path):
+    out = tmp_path / 'standalone'
+    recorder = _start_recorder(out, ros_env, tmp_path / 'recorder.log')
+    graph = _start_graph(tmp_path / 'graph', ros_env, 60.0, tmp_path / 'graph.log')
+    try:
+        _wait_for(lambda: _file_count(out) >= 2000, '2000 recorded messages',
+                  RECORD_TIMEOUT_S, (recorder, graph))
+        assert _stop(recorder, signal.SIGINT) == 0, (tmp_path / 'recorder.log').read_text()
+        assert graph.poll() is None, 'the graph must still be publishing'
+    finally:
+        _stop(recorder, signal.SIGKILL)
+        _stop(graph)
+    assert (out / 'metadata.yaml').is_file()
+    with BagReader(out) as reader:
+        assert reader.complete and reader.indexed and not reader.truncated
+        in_file = {name: t.message_count for name, t in reader.topics.items()}
+    counts, decoded = _rosbags_read(out)
+    assert counts == in_file
+    assert {t: len(v) for t, v in decoded.items()} == {t: n for t, n in in_file.items() if n}
+    stamps = _loop_stamps(out)
+    for topic in LOOP_TOPICS:
+        _assert_contiguous(stamps[topic], topic, start=0)
+
+
+def test_sigkill_mid_run_leaves_a_readable_bag(ros_env, tmp_path):
+    out = tmp_path / 'killed'
+    recorder = _start_recorder(out, ros_env, tmp_path / 'recorder.log')
+    graph = _start_graph(tmp_path / 'graph', ros_env, 60.0, tmp_path / 'graph.log')
+    try:
+        _wait_for(lambda: _file_count(out) >= 2000, '2000 recorded messages',
+                  RECORD_TIMEOUT_S, (recorder, graph))
+        assert _stop(recorder, signal.SIGKILL) == -signal.SIGKILL
+        assert graph.poll() is None, 'the graph must still be publishing'
+    finally:
+        _stop(recorder, signal.SIGKILL)
+        _stop(graph)
+    assert not (out / 'metadata.yaml').exists()
+    with BagReader(out) as reader:
+        assert not reader.complete
+        before = {name: t.message_count for name, t in reader.topics.items()}
+        assert reader.custom_data.get('servo_sim.preset') == ''  # written at creation
+    assert sum(before.values()) >= 2000
+    stamps = _loop_stamps(out)
+    for topic in LOOP_TOPICS:  # what is there is a gap-free run of ticks from tick 0
+        _assert_contiguous(stamps[topic], topic, start=0)
+    # reindex rebuilds metadata.yaml; rosbags then opens the bag with the same counts
+    done = subprocess.run([exe('reindex'), str(out)], env=ros_env, capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert (out / 'metadata.yaml').is_file()
+    counts, decoded = _rosbags_read(out)
+    assert {t: n for t, n in counts.items() if n} == {t: n for t, n in before.items() if n}
+    assert {t: len(v) for t, v in decoded.items()} == {t: n for t, n in before.items() if n}
+
+
+def test_sigkill_loses_at_most_the_open_chunk(ros_env, tmp_path, record_property):
+    """Kill once the graph has finished: the file holds all but < 100 messages (measured)."""
+    out = tmp_path / 'killed'
+    ticks = 1000
+    sent = len(LOOP_TOPICS) * (ticks + 1)
+    recorder = _start_recorder(out, ros_env, tmp_path / 'recorder.log')
+    try:
+        graph = _start_graph(tmp_path / 'graph', ros_env, ticks / 1000, tmp_path / 'graph.log')
+        assert graph.wait(timeout=120) == 0, (tmp_path / 'graph.log').read_text()
+        # everything up to the open chunk reaches the file while the recorder lives ...
+        bound = sent - (DEFAULT_CHUNK_MESSAGES - 1)
+        _wait_for(lambda: sum(map(len, _loop_stamps(out).values())) >= bound
+                  if _file_count(out) else False,
+                  f'{bound} of {sent} loop messages in the file', RECORD_TIMEOUT_S,
+                  (recorder,))
+        assert _stop(recorder, signal.SIGKILL) == -signal.SIGKILL
+    finally:
+        _stop(recorder, signal.SIGKILL)
+    # ... and stays readable after the kill: a gap-free prefix of every loop topic
+    stamps = _loop_stamps(out)
+    for topic in LOOP_TOPICS:
+        _assert_contiguous(stamps[topic], topic, start=0)
+    lost = sent - sum(map(len, stamps.values()))
+    lost_ticks = max(ticks + 1 - len(s) for s in stamps.values())
+    record_property('sigkill_lost_loop_messages', lost)
+    record_property('sigkill_lost_ticks', lost_ticks)
+    print(f'SIGKILL after the run: {lost} of {sent} loop messages lost '
+          f'(at most {lost_ticks} ticks on a topic)')
+    assert 0 <= lost < DEFAULT_CHUNK_MESSAGES
+
+
+# --- parameter changes during a run -----------------------------------------------------
+def _effect_tick(recorded: Any, before: float, after: float) -> int:
+    """First tick whose controller output matches gain ``after`` instead of ``before``."""
+    error = 4.0 * recorded['reference'] - 4.0 * recorded['theta_meas']
+    u = recorded['u_controller']
+    moved = np.nonzero(np.abs(error) > 1e-6)[0]
+    for k in moved:
+        if abs(u[k] - after * error[k]) < 1e-9 and abs(u[k] - before * error[k]) > 1e-6:
+            return int(k)
+    raise AssertionError('the change never took effect')
+
+
+def test_parameter_changes_are_recorded_with_their_tick(ros_env, tmp_path):
+    out = tmp_path / 'changes'
+    done = run_experiment(['linear', '--out', str(out), '--duration', '1.2',
+                           '--set', '600:p_controller.kp=20.0'], ros_env)
+    assert done.returncode == 0, done.stderr
+    recorded = read_trace(out)
+    effect = _effect_tick(recorded, 10.0, 20.0)
+    assert effect >= 600
+    engine = simulate(recorded.config, ticks=len(recorded) - 1,
+                      changes=(Change(effect, 'p_controller', 'kp', 20.0),))
+    np.testing.assert_allclose(recorded['theta_s'], engine['theta_s'], rtol=0, atol=EXACT)
+
+    with BagReader(out) as reader:
+        changes = json.loads(reader.custom_data['servo_sim.parameter_changes'])
+    kp = [c for c in changes if c['node'] == '/p_controller' and c['name'] == 'kp']
+    assert [c['value'] for c in kp] == [20.0]
+    logged_tick = kp[0]['stamp_ns'] // TS_NS
+    # the tick the recorder had seen when the event arrived: at or after the scheduled one
+    # (the runner sends it once tick 600 is out), before the loop ends
+    assert 600 <= logged_tick <= len(recorded) - 1, (logged_tick, effect)
+
+    _, decoded = _rosbags_read(out)
+    events = [(t, m) for t, m in decoded['/parameter_events'].items()
+              if m.node == '/p_controller'
+              and any(p.name == 'kp' for p in m.changed_parameters)]
+    assert len(events) == 1
+    log_time, event = events[0]
+    assert log_time == kp[0]['stamp_ns']
+    value = next(p.value for p in event.changed_parameters if p.name == 'kp')
+    assert value.double_value == 20.0

@@ -1,0 +1,93 @@
+"""Smoke test of ``servo_benchmark --quick``: every section prints figures, nothing is left over.
+
+Not a timed test: it checks that the figures exist and are numbers, never how fast they are.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+BIN = Path(sys.executable).parent
+SECTIONS = ('1. Model core', '2. Lockstep node graph', '3. Real-time mode', '4. Recorder')
+NUMBER = re.compile(r'\d[\d,]*(\.\d+)?(e[+-]?\d+)?')
+
+
+def _leftovers(tag: str) -> list[str]:
+    """Command lines of live processes that belong to the benchmark run ``tag``."""
+    found = []
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / 'cmdline').read_bytes().replace(b'\0', b' ').decode()
+            state = (entry / 'stat').read_text().rsplit(')', 1)[1].split()[0]
+        except OSError:
+            continue
+        if tag in cmdline and state != 'Z':
+            found.append(cmdline)
+    return found
+
+
+def _finite(value: object) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value)
+
+
+def test_benchmark_quick_prints_every_section(tmp_path: Path) -> None:
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
+    out = tmp_path / 'bench.json'
+    # the safety-net timeout is not a speed check: --quick is sized for ~30 s
+    proc = subprocess.run(
+        [str(BIN / 'servo_benchmark'), '--quick', '--json', str(out),
+         '--domain-base', str(random.randint(1, 101))],
+        env=env, capture_output=True, text=True, timeout=180, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    text = proc.stdout
+    assert 'FAILED' not in text, text
+    starts = [text.index(f'== {title}') for title in SECTIONS]
+    assert starts == sorted(starts), text
+    for begin, end in zip(starts, starts[1:] + [len(text)]):
+        body = text[begin:end].split('\n', 1)[1]
+        assert NUMBER.search(body), f'no figures in section:\n{text[begin:end]}'
+    for label in ('engine.simulate', 'Plant.advance', 'substeps', '--single-process',
+                  'separate processes', 'deadline misses', 'period p99',
+                  'loop latency', 'BagWriter.write'):
+        assert label in text, f'{label!r} missing:\n{text}'
+
+    data = json.loads(out.read_text())
+    model = data['model_core']
+    for key in ('simulate_x_realtime', 'euler_x_realtime', 'plant_advance_us_mean',
+                'substeps_max_dtheta_s_rad'):
+        assert _finite(model[key]), (key, model[key])
+    graph = data['graph']
+    assert graph['hops']['critical_hops'] == 5
+    for mode in ('single_process', 'processes'):
+        for key in ('graph_ticks_per_s', 'floor_ticks_per_s'):
+            assert _finite(graph[mode][key]) and graph[mode][key] > 0, (mode, key)
+    realtime = data['realtime']
+    for key in ('deadline_misses', 'tick', 'period_p50_us', 'period_p99_us',
+                'latency_p50_us', 'latency_p99_us'):
+        assert _finite(realtime['graph'][key]), (key, realtime['graph'])
+    assert _finite(realtime['sleep_loop']['period_p99_us'])
+    assert realtime['rcl_timer']['expected'] > 0
+    assert data['recorder']['bagwriter_msgs_per_s'] > 0
+
+    # no node or ring process of this run outlives it
+    tag = f'bench_{_pid_of(text)}_'
+    deadline = time.monotonic() + 5.0
+    while _leftovers(tag) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _leftovers(tag)
+
+
+def _pid_of(text: str) -> str:
+    match = re.search(r'pid (\d+)', text)
+    assert match, text
+    return match.group(1)
