@@ -279,7 +279,7 @@ def test_plant_backlash_gap_then_drag():
             dragged = new != s or abs(g - s) >= half
             s = new
         # same exact map, 50x more steps: equal up to the round-off of ~5e5 products
-        np.testing.assert_allclose(pl.theta_m, motor.theta_m, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(pl.theta_m, motor.theta_m, rtol=0, atol=1e-9)
         np.testing.assert_allclose(pl.theta_s, s, rtol=0, atol=1e-9)
         g = pl.theta_m / gear
         if dragged:

@@ -119,17 +119,17 @@ def _assert_contiguous(stamps: list[int], topic: str, start: int | None = None) 
     np.testing.assert_array_equal(np.diff(ticks), 1, err_msg=topic)
 
 
-def _rosbags_read(bag: Path) -> tuple[dict[str, int], dict[str, dict[int, Any]]]:
-    """(msgcount per topic from metadata.yaml, {topic: {stamp: message}}) via rosbags."""
+def _rosbags_read(bag: Path) -> tuple[dict[str, int], dict[str, list[tuple[int, Any]]]]:
+    """(msgcount per topic from metadata.yaml, {topic: [(log time, message)]}) via rosbags."""
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
     store = get_typestore(Stores.ROS2_JAZZY)
-    decoded: dict[str, dict[int, Any]] = {}
+    decoded: dict[str, list[tuple[int, Any]]] = {}
     with Reader(bag) as reader:
         counts = {name: topic.msgcount for name, topic in reader.topics.items()}
         for conn, log_time, raw in reader.messages():
             msg = store.deserialize_cdr(raw, conn.msgtype)   # every topic, every message
-            decoded.setdefault(conn.topic, {})[log_time] = msg
+            decoded.setdefault(conn.topic, []).append((log_time, msg))
     return counts, decoded
 
 
@@ -150,8 +150,10 @@ def test_graph_bag_opens_with_rosbags_and_mcap(ros_env, tmp_path):
         assert counts[topic] == ticks + 1, topic
         assert len(by_rosbags[topic]) == ticks + 1, topic  # one message per tick, none lost
     assert sum(counts.values()) == metadata['message_count']
-    theta = np.array([by_rosbags['/joint_states'][t].position[0] for t in engine.t_ns])
-    drive = np.array([by_rosbags['/drive_command'][t].effort[0] for t in engine.t_ns])
+    joints = dict(by_rosbags['/joint_states'])
+    drives = dict(by_rosbags['/drive_command'])
+    theta = np.array([joints[t].position[0] for t in engine.t_ns])
+    drive = np.array([drives[t].effort[0] for t in engine.t_ns])
     np.testing.assert_allclose(theta, engine['theta_s'], rtol=0, atol=EXACT)
     np.testing.assert_allclose(drive, engine['u_drive'], rtol=0, atol=EXACT)
 
@@ -307,7 +309,7 @@ def test_parameter_changes_are_recorded_with_their_tick(ros_env, tmp_path):
     assert 600 <= logged_tick <= len(recorded) - 1, (logged_tick, effect)
 
     _, decoded = _rosbags_read(out)
-    events = [(t, m) for t, m in decoded['/parameter_events'].items()
+    events = [(t, m) for t, m in decoded['/parameter_events']
               if m.node == '/p_controller'
               and any(p.name == 'kp' for p in m.changed_parameters)]
     assert len(events) == 1

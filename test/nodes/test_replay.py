@@ -2,7 +2,9 @@
 controller-regression use case, foreign bags and one-line errors for broken bags.
 
 Real processes; discovery is awaited through matched endpoint counts (``replay
---wait-for-subscribers``, a subscription's publisher count), never with fixed sleeps.
+--wait-for-subscribers``, a subscription's publisher count), never with fixed sleeps.  Every
+test also pushes its graph into a namespace of its own (``/clock`` remapped into it), so a
+concurrent run that happens to share the ROS domain cannot inject messages.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import random
 import signal
 import subprocess
 import time
+import uuid
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -57,7 +60,7 @@ def _messages(bag: Path, topics: Iterable[str] | None = None) -> dict[str, list]
 class Collector:
     """Test-side rclpy node (own context): raw subscriptions, arrival time of every message."""
 
-    def __init__(self, topics: dict[str, str]) -> None:
+    def __init__(self, topics: dict[str, str], prefix: str = '') -> None:
         self.context = Context()
         rclpy.init(args=[], context=self.context)
         self.node = rclpy.create_node('replay_test_collector', context=self.context)
@@ -65,7 +68,7 @@ class Collector:
         self.executor.add_node(self.node)
         self.got: dict[str, list[tuple[int, bytes]]] = {t: [] for t in topics}
         self.subs = {t: self.node.create_subscription(
-            message_class(msgtype), t, self._callback(t), COLLECT_QOS, raw=True)
+            message_class(msgtype), prefix + t, self._callback(t), COLLECT_QOS, raw=True)
             for t, msgtype in topics.items()}
 
     def _callback(self, topic: str) -> Callable[[bytes], None]:
@@ -95,11 +98,23 @@ class Collector:
 
 
 @pytest.fixture
-def collector_factory():
+def ns() -> str:
+    """A namespace of this test's own."""
+    return f'/replay_test_{uuid.uuid4().hex[:8]}'
+
+
+def in_ns(ns: str) -> list[str]:
+    """ROS arguments pushing a process (relative names and /clock) into ``ns``."""
+    return ['--ros-args', '-r', f'__ns:={ns}', '-r', f'/clock:={ns}/clock', '--']
+
+
+@pytest.fixture
+def collector_factory(ns):
+    """Collectors subscribing under ``ns`` (topics are given as recorded)."""
     made: list[Collector] = []
 
     def make(topics: dict[str, str]) -> Collector:
-        made.append(Collector(topics))
+        made.append(Collector(topics, prefix=ns))
         return made[-1]
     yield make
     for c in made:
@@ -123,8 +138,8 @@ def _start(args: list[str], env: dict[str, str]) -> subprocess.Popen:
                             text=True)
 
 
-def _replay(bag: Path, args: list[str], env: dict[str, str]) -> subprocess.Popen:
-    return _start([exe('replay'), str(bag), *args], env)
+def _replay(bag: Path, args: list[str], env: dict[str, str], ns: str = '') -> subprocess.Popen:
+    return _start([exe('replay'), str(bag), *args, *(in_ns(ns) if ns else [])], env)
 
 
 def _finish(proc: subprocess.Popen, timeout: float = TIMEOUT_S) -> tuple[str, str]:
@@ -145,7 +160,7 @@ def _stop(proc: subprocess.Popen) -> None:
 
 # --- 1. timing, payloads, counts -----------------------------------------------------------
 
-def test_replay_reproduces_the_recording(recorded, ros_env, tmp_path, collector_factory):
+def test_replay_reproduces_the_recording(recorded, ros_env, ns, tmp_path, collector_factory):
     """Into a recorder and a test node: same bytes, same counts, timing ~ recorded / rate."""
     rate = 2.0
     bag = _messages(recorded)
@@ -155,11 +170,11 @@ def test_replay_reproduces_the_recording(recorded, ros_env, tmp_path, collector_
     collector = collector_factory({t: types[t] for t in replayed + ['/clock']})
     ticks = len(bag['/joint_states'])
     again = tmp_path / 'again'
-    recorder = _start([exe('recorder'), '--ros-args', '-p', f'output:={again}',
+    recorder = _start([exe('recorder'), *in_ns(ns), '--ros-args', '-p', f'output:={again}',
                        '-p', f'stop_after_ticks:={ticks}'], ros_env)
     try:
         proc = _replay(recorded, ['--rate', str(rate), '--clock',
-                                  '--wait-for-subscribers', '2'], ros_env)
+                                  '--wait-for-subscribers', '2'], ros_env, ns)
         collector.spin_until(lambda: all(len(collector.got[t]) == len(bag[t])
                                          for t in replayed)
                              and len(collector.got['/clock']) == ticks, 'all messages', proc)
@@ -173,9 +188,9 @@ def test_replay_reproduces_the_recording(recorded, ros_env, tmp_path, collector_
     for topic in replayed:                                   # byte-identical, same order
         assert collector.data(topic) == [d for _, d in bag[topic]], topic
     assert collector.data('/clock') == [d for _, d in bag['/clock']]    # --clock == recorded
-    again_bag = _messages(again, LOOP)                       # the recorder's bag is the same
+    again_bag = _messages(again)                             # the recorder's bag is the same
     for topic in LOOP:
-        assert again_bag[topic] == bag[topic], topic
+        assert again_bag[ns + topic] == bag[topic], topic
     # timing: arrival span ~ recorded span / rate (loose: the CPU is shared)
     arrivals = [t for t, _ in collector.got['/joint_states']]
     expected = (bag['/joint_states'][-1][0] - bag['/joint_states'][0][0]) / rate
@@ -187,7 +202,7 @@ def test_replay_reproduces_the_recording(recorded, ros_env, tmp_path, collector_
 
 # --- 2. controller regression -------------------------------------------------------------
 
-def test_recorded_inputs_drive_a_new_controller(recorded, ros_env, collector_factory):
+def test_recorded_inputs_drive_a_new_controller(recorded, ros_env, ns, collector_factory):
     """Replay reference + measured_joint_states into p_controller with kp=20: its output is
     the engine's PController(kp=20) on the same inputs, and differs from the recording."""
     bag = _messages(recorded, ['/reference', '/measured_joint_states', '/controller_command'])
@@ -195,12 +210,13 @@ def test_recorded_inputs_drive_a_new_controller(recorded, ros_env, collector_fac
         config = embedded_config(reader.custom_data)
     assert config is not None
     collector = collector_factory({'/controller_command': 'sensor_msgs/msg/JointState'})
-    controller = _start([exe('p_controller'), '--ros-args', '-p', 'kp:=20.0'], ros_env)
+    controller = _start([exe('p_controller'), *in_ns(ns), '--ros-args', '-p', 'kp:=20.0'],
+                        ros_env)
     try:
         sub = collector.subs['/controller_command']
         collector.spin_until(lambda: sub.get_publisher_count() >= 1, 'p_controller')
         proc = _replay(recorded, ['--topics', 'reference', '/measured_joint_states',
-                                  '--rate', '5', '--wait-for-subscribers', '1'], ros_env)
+                                  '--rate', '5', '--wait-for-subscribers', '1'], ros_env, ns)
         ticks = len(bag['/reference'])
         collector.spin_until(lambda: len(collector.got['/controller_command']) >= ticks,
                              'controller_command', proc)
@@ -225,7 +241,7 @@ def test_recorded_inputs_drive_a_new_controller(recorded, ros_env, collector_fac
 
 # --- 3. --topics, --loop, --clock ----------------------------------------------------------
 
-def test_topic_selection_and_clock(recorded, ros_env, collector_factory):
+def test_topic_selection_and_clock(recorded, ros_env, ns, collector_factory):
     bag = _messages(recorded)
     collector = collector_factory({'/reference': 'sensor_msgs/msg/JointState',
                                    '/joint_states': 'sensor_msgs/msg/JointState',
@@ -233,7 +249,7 @@ def test_topic_selection_and_clock(recorded, ros_env, collector_factory):
     # /joint_states is subscribed but not selected: with --wait-for-subscribers the replay
     # starts once /reference and /clock matched the collector.
     proc = _replay(recorded, ['--topics', 'reference', '--clock', '--rate', '10',
-                              '--wait-for-subscribers', '1'], ros_env)
+                              '--wait-for-subscribers', '1'], ros_env, ns)
     times = sorted({t for msgs in bag.values() for t, _ in msgs})
     collector.spin_until(lambda: len(collector.got['/reference']) == len(bag['/reference'])
                          and len(collector.got['/clock']) == len(times), 'reference', proc)
@@ -245,11 +261,11 @@ def test_topic_selection_and_clock(recorded, ros_env, collector_factory):
     assert collector.subs['/joint_states'].get_publisher_count() == 0
 
 
-def test_loop_plays_again_until_interrupted(recorded, ros_env, collector_factory):
+def test_loop_plays_again_until_interrupted(recorded, ros_env, ns, collector_factory):
     recorded_ref = [d for _, d in _messages(recorded, ['/reference'])['/reference']]
     collector = collector_factory({'/reference': 'sensor_msgs/msg/JointState'})
     proc = _replay(recorded, ['--topics', '/reference', '--loop', '--rate', '20',
-                              '--wait-for-subscribers', '1'], ros_env)
+                              '--wait-for-subscribers', '1'], ros_env, ns)
     try:
         collector.spin_until(lambda: len(collector.got['/reference'])
                              >= 2 * len(recorded_ref) + 10, 'two passes', proc)
@@ -331,7 +347,8 @@ def test_bad_command_lines(recorded, ros_env):
         assert text in err and 'Traceback' not in err, (args, err)
 
 
-def test_unfinished_bag_replays_what_it_holds(recorded, ros_env, tmp_path, collector_factory):
+def test_unfinished_bag_replays_what_it_holds(recorded, ros_env, ns, tmp_path,
+                                              collector_factory):
     cut = tmp_path / 'cut.mcap'
     good = (recorded / 'linear_0.mcap').read_bytes()
     cut.write_bytes(good[:len(good) // 2])
@@ -340,7 +357,7 @@ def test_unfinished_bag_replays_what_it_holds(recorded, ros_env, tmp_path, colle
     assert 0 < len(held) < 1001
     collector = collector_factory({'/joint_states': 'sensor_msgs/msg/JointState'})
     proc = _replay(cut, ['--topics', 'joint_states', '--rate', '10',
-                         '--wait-for-subscribers', '1'], ros_env)
+                         '--wait-for-subscribers', '1'], ros_env, ns)
     collector.spin_until(lambda: len(collector.got['/joint_states']) == len(held), 'prefix',
                          proc)
     _, err = _finish(proc)
@@ -350,7 +367,7 @@ def test_unfinished_bag_replays_what_it_holds(recorded, ros_env, tmp_path, colle
 
 # --- 5. a foreign bag ----------------------------------------------------------------------
 
-def test_foreign_mcap_ros2_bag_replays(ros_env, tmp_path, collector_factory):
+def test_foreign_mcap_ros2_bag_replays(ros_env, ns, tmp_path, collector_factory):
     path = tmp_path / 'foreign.mcap'
     with open(path, 'wb') as f:
         writer = Ros2Writer(f)
@@ -365,8 +382,8 @@ def test_foreign_mcap_ros2_bag_replays(ros_env, tmp_path, collector_factory):
         writer.finish()
     recorded = [d for _, d in _messages(path)['/elbow/joint_states']]
     collector = collector_factory({'/wrist/joint_states': 'sensor_msgs/msg/JointState'})
-    proc = _replay(path, ['--rate', '4', '--remap', 'elbow/joint_states:=/wrist/joint_states',
-                          '--wait-for-subscribers', '1'], ros_env)
+    proc = _replay(path, ['--rate', '4', '--remap', 'elbow/joint_states:=wrist/joint_states',
+                          '--wait-for-subscribers', '1'], ros_env, ns)
     collector.spin_until(lambda: len(collector.got['/wrist/joint_states']) == 100, 'foreign',
                          proc)
     _finish(proc)
@@ -375,16 +392,16 @@ def test_foreign_mcap_ros2_bag_replays(ros_env, tmp_path, collector_factory):
                                                                      for k in range(100)]
 
 
-def test_namespace_and_ros_remap(recorded, ros_env, collector_factory):
-    """``-r __ns:=/x`` pushes the recorded topics into /x; ``-r FROM:=TO`` renames."""
+def test_namespace_and_ros_remap(recorded, ros_env, ns, collector_factory):
+    """``-r __ns:=NS`` pushes the recorded topics into NS; ``-r FROM:=TO`` renames."""
     n = len(_messages(recorded, ['/reference'])['/reference'])
-    collector = collector_factory({'/x/reference': 'sensor_msgs/msg/JointState',
-                                   '/x/measured': 'sensor_msgs/msg/JointState'})
+    collector = collector_factory({'/reference': 'sensor_msgs/msg/JointState',
+                                   '/measured': 'sensor_msgs/msg/JointState'})
     proc = _replay(recorded, ['--topics', 'reference', 'measured_joint_states', '--rate',
                               '10', '--wait-for-subscribers', '1', '--ros-args', '-r',
-                              '__ns:=/x', '-r', 'measured_joint_states:=measured'], ros_env)
-    collector.spin_until(lambda: len(collector.got['/x/reference']) == n
-                         and len(collector.got['/x/measured']) == n, 'namespaced', proc)
+                              f'__ns:={ns}', '-r', 'measured_joint_states:=measured'], ros_env)
+    collector.spin_until(lambda: len(collector.got['/reference']) == n
+                         and len(collector.got['/measured']) == n, 'namespaced', proc)
     _finish(proc)
 
 
