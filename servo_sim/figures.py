@@ -94,8 +94,9 @@ def _axes_response(ax: Any, curves: Sequence[Curve], *, title: str,
     ax.set_xlim(float(first.t[0]), float(first.t[-1]))
     ax.legend(loc='lower right', fontsize='small')
     if info is not None:
-        ax.text(0.02, 0.97, metrics_text(info), transform=ax.transAxes, va='top',
-                ha='left', fontsize='small', family='monospace',
+        # right half, between the settled response (top) and the legend (bottom)
+        ax.text(0.97, 0.62, metrics_text(info), transform=ax.transAxes, va='top',
+                ha='right', multialignment='left', fontsize='small', family='monospace',
                 bbox={'boxstyle': 'round', 'facecolor': 'white', 'alpha': 0.8})
 
 

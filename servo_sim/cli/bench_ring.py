@@ -25,9 +25,11 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from servo_sim.core.cdr import encode_clock, encode_joint_state
@@ -201,6 +203,54 @@ def make_ring_node(role: str, *, ticks: int, namespace: str, topo: Topology | No
     return RingNode()
 
 
+def process_cpu_s(pid: int) -> float:
+    """CPU time (user + system) [s] a live process has used so far (/proc/PID/stat)."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+class CpuWatch(threading.Thread):
+    """CPU time of a set of processes over a loop phase, sampled from a polling thread.
+
+    ``pids()`` names the child processes (this process is always included);
+    ``started()``/``ended()`` tell the phase.  After :meth:`join`, :attr:`cpu_s` maps each
+    name (``self`` for this process) to its CPU seconds in the phase; empty if it was missed.
+    """
+
+    def __init__(self, pids: Callable[[], Mapping[str, int]], started: Callable[[], Any],
+                 ended: Callable[[], Any], poll_s: float = 0.002) -> None:
+        super().__init__(daemon=True)
+        self._pids, self._begin_fn, self._end_fn, self._poll = pids, started, ended, poll_s
+        self._stop_event = threading.Event()
+        self.cpu_s: dict[str, float] = {}
+
+    def _sample(self) -> dict[str, float]:
+        out = {'self': time.process_time()}
+        for name, pid in self._pids().items():
+            try:
+                out[name] = process_cpu_s(pid)
+            except (OSError, IndexError, ValueError):
+                pass
+        return out
+
+    def run(self) -> None:
+        while not self._begin_fn():
+            if self._stop_event.wait(self._poll):
+                return
+        first = self._sample()
+        while not self._end_fn():
+            if self._stop_event.wait(self._poll):
+                return
+        last = self._sample()
+        self.cpu_s = {name: last[name] - first[name] for name in first if name in last}
+
+    def stop(self) -> None:
+        """Stop watching (the phase did not end) and wait for the thread."""
+        self._stop_event.set()
+        if self.ident is not None:
+            self.join(timeout=1.0)
+
+
 @dataclass
 class RingResult:
     """One floor-ring run: ``ticks`` lockstep ticks in ``loop_s`` wall seconds."""
@@ -208,6 +258,7 @@ class RingResult:
     processes: bool
     ticks: int
     loop_s: float
+    cpu_s: dict[str, float]  #: CPU seconds per process over the loop phase (``self`` = this)
 
     @property
     def ticks_per_s(self) -> float:
@@ -254,6 +305,7 @@ class Ring:
         rclpy.init(args=[])
         nodes: list[Any] = []
         executor = None
+        watch: CpuWatch | None = None
         try:
             roles = [r for r in self.topo if r != MONITOR]
             if self.processes:
@@ -275,6 +327,10 @@ class Ring:
             for node in nodes:
                 executor.add_node(node)
             self._connect(monitor, executor)
+            roles_pids = dict(zip(roles, (p.pid for p in self.procs)))
+            start = 0.0
+            watch = CpuWatch(lambda: roles_pids, lambda: start, lambda: self._end)
+            watch.start()
             self._start(monitor, executor)
             start = time.monotonic()
             self._last_seen = start
@@ -283,8 +339,11 @@ class Ring:
                 if time.monotonic() - self._last_seen > STALL_TIMEOUT_S:
                     raise RuntimeError(f'floor ring stalled at tick {self._seen}')
                 self._check()
-            return RingResult(self.processes, self.ticks, self._end - start)
+            watch.join(timeout=1.0)
+            return RingResult(self.processes, self.ticks, self._end - start, watch.cpu_s)
         finally:
+            if watch is not None:
+                watch.stop()
             self._stop()
             for node in nodes:
                 if executor is not None:

@@ -1,6 +1,7 @@
 """``servo_benchmark``: speed figures of servo_sim next to baselines measured in the same run.
 
     servo_benchmark [--quick] [--json PATH] [--preset NAME] [--repeat N] [--domain-base ID]
+                    [--sections model,graph,realtime,recorder]
 
 Sections (README_bench.md explains every figure):
 
@@ -42,12 +43,13 @@ from servo_sim.core.plant import (Plant, damping, drive_voltage, dynamics, frict
                                   inertia, play, stribeck_curve)
 from servo_sim.params import PLANT, Config, tick_ns
 
+#: The runner waits this long for the recorder after the last tick (experiment's default is
+#: 120 s; a 5 s run drains in well under a second, so a stuck run fails sooner here).
+DRAIN_TIMEOUT_S = 30.0
 #: Goals printed next to the graph figures (SPEC §6 benchmarks; not enforced).
 GOAL_SINGLE_PROCESS = 5000.0
 GOAL_PROCESSES = 1000.0
 GOAL_FLOOR_RATIO = 1.5
-#: Messages per tick on the loop topics (what the recorder writes per tick).
-LOOP_TOPIC_COUNT = 8
 
 
 @dataclass(frozen=True)
@@ -435,27 +437,47 @@ def bench_model(report: Report, settings: Settings, config: Config, preset: str)
 def _graph_run(config: Config, preset: str, *, single: bool, duration: float,
                domains: Domains, workdir: Path) -> dict[str, float]:
     """One experiment run through the Runner; loop-phase figures."""
+    from servo_sim.cli import experiment
+    from servo_sim.cli.bench_ring import CpuWatch
     from servo_sim.cli.experiment import Runner
+    experiment.DRAIN_TIMEOUT_S = min(experiment.DRAIN_TIMEOUT_S, DRAIN_TIMEOUT_S)
     with domains.fresh() as (domain, namespace):
         out = workdir / f'graph_{"sp" if single else "mp"}_{domain}'
         runner = Runner(name=preset, config=config, out=out, duration=duration,
                         single_process=single, namespace=namespace, progress=False)
-        with quiet_stderr():
-            result = runner.run()
+        watch = CpuWatch(lambda: {name: p.pid for name, p in list(runner.procs.items())},
+                         lambda: getattr(runner, '_loop_start', 0.0),
+                         lambda: getattr(runner, '_loop_end', 0.0))
+        watch.start()
+        try:
+            with quiet_stderr():
+                result = runner.run()
+        finally:
+            watch.stop()
     shutil.rmtree(out, ignore_errors=True)
     ticks = runner.ticks
     loop_s = getattr(result, 'loop_s', 0.0) or 0.0
     measured = loop_s if loop_s > 0 else result.wall_s
     return {'ticks': ticks, 'loop_s': measured, 'wall_s': result.wall_s,
             'drain_s': getattr(result, 'drain_s', float('nan')),
-            'loop_only': loop_s > 0, 'ticks_per_s': ticks / measured}
+            'loop_only': loop_s > 0, 'ticks_per_s': ticks / measured,
+            'cpu_us_per_tick': _cpu_per_tick(watch.cpu_s, ticks)}
+
+
+def _cpu_per_tick(cpu_s: Mapping[str, float], ticks: int) -> dict[str, float]:
+    """CPU microseconds per tick of each process over the loop phase, plus the total."""
+    out = {name: value / ticks * 1e6 for name, value in cpu_s.items()}
+    if out:
+        out['total'] = sum(out.values())
+    return out
 
 
 def _ring_run(*, processes: bool, ticks: int, domains: Domains) -> dict[str, float]:
     from servo_sim.cli.bench_ring import Ring
     with domains.fresh() as (_, namespace):
         result = Ring(ticks=ticks, processes=processes, namespace=namespace).run()
-    return {'ticks': result.ticks, 'loop_s': result.loop_s, 'ticks_per_s': result.ticks_per_s}
+    return {'ticks': result.ticks, 'loop_s': result.loop_s, 'ticks_per_s': result.ticks_per_s,
+            'cpu_us_per_tick': _cpu_per_tick(result.cpu_s, result.ticks)}
 
 
 def bench_graph(report: Report, settings: Settings, config: Config, preset: str,
@@ -511,17 +533,44 @@ def bench_graph(report: Report, settings: Settings, config: Config, preset: str,
                        f'goal >= {goal:.0f} and <= {GOAL_FLOOR_RATIO:g}x floor: {meets}'
                        + ('' if loop_only else ' (wall incl. start-up: Result has no loop_s)'))
             if graph:
-                drains = [r['drain_s'] for r in graph if math.isfinite(r.get('drain_s', math.nan))]
+                drains = [r['drain_s'] for r in graph
+                          if math.isfinite(r.get('drain_s', math.nan))]
                 report.note(f'{label}: graph runs ' + ', '.join(
                     _num(r['ticks_per_s']) for r in graph) + ' ticks/s; floor runs ' + ', '.join(
                     _num(r['ticks_per_s']) for r in ring) + ' ticks/s'
                     + (f'; recorder drain after the last tick {max(drains):.2f} s'
                        if drains else ''))
+            g_cpu = _min_cpu(graph)
+            f_cpu = _min_cpu(ring)
+            if g_cpu and f_cpu:
+                # one process: one Python thread does the work (GIL); processes: all CPUs
+                cores = 1 if single else os.cpu_count() or 1
+                report.row(f'{label}: CPU per tick, all processes', f'{_num(g_cpu["total"])} us',
+                           f'floor {_num(f_cpu["total"])} us',
+                           f'{_num(g_cpu["total"] / f_cpu["total"])} x',
+                           f'CPU-bound ceiling on {cores} CPU{"s" if cores > 1 else ""}: graph '
+                           f'{_num(cores * 1e6 / g_cpu["total"])}, floor '
+                           f'{_num(cores * 1e6 / f_cpu["total"])} ticks/s')
+                if not single:
+                    report.note('CPU us/tick by process, graph: ' + _cpu_text(g_cpu))
+                    report.note('                        floor: ' + _cpu_text(f_cpu))
             for err in errors:
                 report.note(f'{label}: failed run: {err}')
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
     return rates
+
+
+def _min_cpu(runs: list[dict[str, Any]]) -> dict[str, float]:
+    """The CPU breakdown of the run with the least total CPU per tick (the least disturbed)."""
+    done = [r['cpu_us_per_tick'] for r in runs if r.get('cpu_us_per_tick', {}).get('total')]
+    return min(done, key=lambda c: c['total']) if done else {}
+
+
+def _cpu_text(cpu: Mapping[str, float]) -> str:
+    names = {'self': 'runner', 'step_reference': 'reference', 'p_controller': 'p_ctrl',
+             'lead_compensator': 'lead', 'friction_compensator': 'friction'}
+    return ', '.join(f'{names.get(k, k)} {_num(v)}' for k, v in cpu.items() if k != 'total')
 
 
 # -- 3. real-time mode ---------------------------------------------------------------------
@@ -748,6 +797,8 @@ def bagwriter_rate(messages: list[tuple[int, bytes, int]], compression: str = 'z
 def bench_recorder(report: Report, settings: Settings, trace: engine.Trace,
                    rates: Mapping[str, float]) -> None:
     """Section 4: BagWriter.write messages/s vs the graph's own message rate."""
+    from servo_sim.nodes.recorder import LOOP_TOPICS
+    topics = len(LOOP_TOPICS)
     out = report.section('recorder', '4. Recorder: BagWriter.write (in-process, JointState/'
                          'Clock from a simulated run, zstd)')
     messages = _loop_messages(trace, settings.recorder_ticks)
@@ -756,13 +807,13 @@ def bench_recorder(report: Report, settings: Settings, trace: engine.Trace,
     out.update(bagwriter_msgs_per_s=best, samples=samples, messages=len(messages))
     for key, label in (('processes', 'separate processes'),
                        ('single_process', '--single-process')):
-        graph = rates.get(key, float('nan')) * LOOP_TOPIC_COUNT
+        graph = rates.get(key, float('nan')) * topics
         out[f'graph_{key}_msgs_per_s'] = graph
         report.row(f'BagWriter.write vs graph ({label})', f'{_num(best)} msg/s',
                    f'graph {_num(graph)} msg/s', f'{_num(best / graph)} x',
-                   f'headroom; graph = ticks/s x {LOOP_TOPIC_COUNT} loop topics')
+                   f'headroom; graph = ticks/s x {topics} loop topics')
     report.note(f'{len(messages)} messages ({settings.recorder_ticks} ticks x '
-                f'{LOOP_TOPIC_COUNT} topics), best of {settings.repeat}; per message '
+                f'{topics} topics), best of {settings.repeat}; per message '
                 f'{1e6 / best:.1f} us')
 
 

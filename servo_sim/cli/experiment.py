@@ -144,8 +144,7 @@ def run_config(config: Config, *, name: str, out: Path, duration: float,
         for node in LOOP_NODES:
             run[node]['mode'] = mode
     ticks = round(seconds_to_ns(duration) / tick_ns(run[PLANT]['rate_hz']))
-    lockstep = run[PLANT]['mode'] == 'lockstep'
-    run[RECORDER].update(output=str(out), stop_after_ticks=ticks + 1 if lockstep else 0,
+    run[RECORDER].update(output=str(out), stop_after_ticks=ticks + 1,
                          config_file=str(out / 'params.yaml'), preset=name)
     return run
 
@@ -334,6 +333,8 @@ class Runner:
 
     def _missing_endpoints(self, node: Any) -> str:
         for topic, subs in EXPECTED_SUBSCRIBERS.items():
+            if topic == '/clock' and not self.lockstep:
+                continue  # no sim time in real-time mode
             if self.namespace and topic == '/clock':
                 topic = 'clock'  # remapped into the namespace
             pubs = node.count_publishers(topic)
@@ -363,15 +364,8 @@ class Runner:
         shown = time.monotonic()
         started = time.monotonic()
         end_stamp = self.ticks * self.ts_ns
-        stop_sent = False
         while not done():
             check()
-            if not self.lockstep and self.last_stamp >= end_stamp:
-                if not self.procs:
-                    break  # in-process realtime run: the recorder closes at shutdown
-                if not stop_sent:
-                    self.procs[RECORDER].send_signal(signal.SIGINT)
-                    stop_sent = True
             now = time.monotonic()
             if self.last_stamp >= end_stamp:
                 # the plant is done; the recorder may still be writing its backlog

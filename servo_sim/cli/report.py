@@ -54,9 +54,9 @@ COMPARISONS = {
 }
 #: subtitle of a preset's panel in a side-by-side comparison
 PANEL_TITLES = {
-    'friction': 'LuGre friction, uncompensated',
+    'friction': 'LuGre, uncompensated',
     'friction_compensated': 'adaptive friction compensation',
-    'backlash': 'backlash, P controller only',
+    'backlash': 'P controller only',
     'backlash_compensated': 'with the lead compensator',
 }
 
@@ -119,7 +119,7 @@ def write_metrics(bag: Path, preset: str, ticks: int, info: StepInfo,
 # --- reading ---------------------------------------------------------------------------
 @dataclass
 class Recording:
-    """One bag: its directory, preset name, decoded trace and step metrics."""
+    """One bag: its directory (where outputs go), preset name, trace and step metrics."""
 
     bag: Path
     preset: str
@@ -160,9 +160,10 @@ def load_recording(bag: str | Path) -> Recording:
     for name in ('reference', 'theta_s'):
         if not all(math.isfinite(v) for v in trace[name]):
             raise ReportError(f'{bag}: signal {name} is missing or not finite')
-    preset = custom.get('servo_sim.preset') or bag.name
+    directory = bag if bag.is_dir() else bag.parent   # an .mcap file: outputs beside it
+    preset = custom.get('servo_sim.preset') or directory.name
     info = step_metrics(trace.t_ns, trace['reference'], trace['theta_s'])
-    return Recording(bag, preset, trace, info)
+    return Recording(directory, preset, trace, info)
 
 
 # --- figures and claims ------------------------------------------------------------------

@@ -26,8 +26,7 @@ from servo_sim.params import PLANT, Value, defaults, tick_ns, validate
 
 _NO_FRICTION, _LUGRE, _COULOMB = 'none', 'lugre', 'coulomb_viscous'
 _TOL_THETA = 3e-10   # local error bound of a LuGre sub-step on theta_m [rad]
-_MAX_DEPTH = 12
-_EXTRAPOLATE = True      # at most 2**8 refinements of one sub-step
+_MAX_DEPTH = 12      # at most 2**8 refinements of one sub-step
 
 
 def stribeck_curve(omega: float, params: Mapping[str, Any]) -> float:
@@ -379,15 +378,19 @@ class Plant:
         return self._refine(x, u, m_r, maps.h, 0, mode == 1)
 
     def _refine(self, x: tuple[float, float, float, float], u: float, m_r: float, h: float,
-                depth: int, limited: bool) -> tuple[float, float, float, float]:
-        full = self._midpoint(x, u, m_r, h, limited)
-        half = self._midpoint(self._midpoint(x, u, m_r, 0.5 * h, limited), u, m_r, 0.5 * h,
-                              limited)
+                depth: int, limited: bool,
+                full: tuple[float, float, float, float] | None = None
+                ) -> tuple[float, float, float, float]:
+        """Step ``h`` from ``x``: one step against two half steps; accept (extrapolated) if
+        they agree on theta_m within _TOL_THETA, else refine each half."""
+        if full is None:
+            full = self._midpoint(x, u, m_r, h, limited)
+        first = self._midpoint(x, u, m_r, 0.5 * h, limited)
+        half = self._midpoint(first, u, m_r, 0.5 * h, limited)
         if depth >= _MAX_DEPTH or abs(full[2] - half[2]) < _TOL_THETA:
-            if _EXTRAPOLATE:
-                return tuple((4.0 * b - a) / 3.0 for a, b in zip(full, half))
-            return half
-        mid = self._refine(x, u, m_r, 0.5 * h, depth + 1, limited)
+            return ((4.0 * half[0] - full[0]) / 3.0, (4.0 * half[1] - full[1]) / 3.0,
+                    (4.0 * half[2] - full[2]) / 3.0, (4.0 * half[3] - full[3]) / 3.0)
+        mid = self._refine(x, u, m_r, 0.5 * h, depth + 1, limited, first)
         return self._refine(mid, u, m_r, 0.5 * h, depth + 1, limited)
 
     def _midpoint(self, x: tuple[float, float, float, float], u: float, m_r: float, h: float,

@@ -61,7 +61,9 @@ class PlantNode(Node):
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
 
-        self.clock_pub = self.create_publisher(Clock, '/clock', LOOP_QOS)
+        # sim time exists only in lockstep; in real time ROS time is wall time
+        self.clock_pub = (self.create_publisher(Clock, '/clock', LOOP_QOS) if self.lockstep
+                          else None)
         self.state_pub = self.create_publisher(JointState, 'joint_states', LOOP_QOS)
         self.motor_pub = self.create_publisher(JointState, 'motor_state', LOOP_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', LATEST_QOS)

@@ -94,6 +94,7 @@ class RecorderNode(Node):
         self.last_stamp = 0
         self.changes: list[dict[str, Any]] = []
         self._loop_counts: dict[int, int] = {}
+        self._subs_by_channel: dict[int, Any] = {}
         self._subs = []
         for topic, msg_type, type_name in LOOP_TOPICS:
             self._subscribe(topic, msg_type, type_name, RECORD_QOS, loop=True)
@@ -114,7 +115,9 @@ class RecorderNode(Node):
             callback = partial(self._on_parameter_event, channel)
         else:
             callback = partial(self._on_stamped, channel)
-        self._subs.append(self.create_subscription(msg_type, topic, callback, qos, raw=True))
+        sub = self.create_subscription(msg_type, topic, callback, qos, raw=True)
+        self._subs.append(sub)
+        self._subs_by_channel[channel] = sub
 
     def _on_loop(self, channel: int, data: bytes) -> None:
         stamp = stamp_of(data)
@@ -143,8 +146,12 @@ class RecorderNode(Node):
         return {t.name: t.message_count for t in self.writer.topics}
 
     def complete(self) -> bool:
-        """True once every loop topic holds ``stop_after_ticks`` messages."""
-        return min(self._loop_counts.values()) >= self.stop_after
+        """True once every published loop topic holds ``stop_after_ticks`` messages.
+
+        A loop topic nobody publishes (``/clock`` in real-time mode) does not count.
+        """
+        short = [c for c, n in self._loop_counts.items() if n < self.stop_after]
+        return all(self._subs_by_channel[c].get_publisher_count() == 0 for c in short)
 
     def close(self) -> None:
         """Finish the bag (idempotent)."""

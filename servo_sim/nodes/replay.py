@@ -6,6 +6,8 @@
 * Payloads are the recorded CDR bytes, published raw (byte-identical); each publisher has
   the message class named by the bag (``pkg/msg/Type`` -> ``pkg.msg.Type``) and the QoS the
   recording's publishers offered (metadata ``offered_qos_profiles``), else the loop QoS.
+  Between processes Fast DDS pads a payload to a multiple of 4 bytes (RTPS alignment), so a
+  recorded payload of another length arrives with up to 3 zero bytes appended.
 * Timing: message i is due at ``t0 + (log_i - log_0) / R`` on the monotonic clock (``t0`` =
   when playing starts).  The main thread sleeps until each due time and publishes late
   messages at once (the schedule catches up; it never drifts).  The node has no callbacks,
@@ -18,9 +20,14 @@
 * ``--clock`` publishes ``rosgraph_msgs/Clock`` on ``/clock`` at every distinct recorded log
   time (of the whole bag, before that time's messages); the recorded ``/clock`` is then
   never republished.
+* ``--wait-for-subscribers N`` polls ``get_subscription_count()`` (matched subscriptions)
+  of every publisher, /clock included, before the first message.  At the end replay waits
+  (at most ACK_TIMEOUT_S) until reliable subscribers acknowledged everything: destroying a
+  publisher drops undelivered samples.
 * The bag is read once before anything is published: a missing, foreign, corrupt or empty
   bag exits 1 with one line on stderr naming the file.  An unfinished file (a killed
   recorder) replays the messages it holds after a one-line warning.
+* Only the ``--ros-args ... [--]`` sections go to rclpy (see :func:`split_ros_args`).
 
 Exit codes: 0 at the end (``--loop``: on Ctrl-C/SIGTERM, also 0); 1 bag or topic error;
 2 bad command line.
@@ -58,7 +65,6 @@ GLOBAL_TOPICS = frozenset({'/clock', '/parameter_events', '/rosout', '/tf', '/tf
 #: Recorded topics replayed only when ``--topics`` names them.
 NOT_BY_DEFAULT = frozenset({'/clock', '/parameter_events'})
 CLOCK_TOPIC = '/clock'
-CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
 #: Longest single sleep [s]: shutdown (Ctrl-C, SIGTERM) is noticed at least this often.
 MAX_SLEEP_S = 0.1
 #: Poll period [s] while waiting for subscribers to match.
@@ -247,7 +253,7 @@ def rclpy_qos(profile: QosProfile | None) -> Any:
         return LOOP_QOS
 
     def policy(enum: Any, name: str, fallback: Any) -> Any:
-        value = enum[name.upper()]
+        value = enum.__members__.get(name.upper(), enum.UNKNOWN)  # rclpy lacks manual_by_node
         return fallback if value == enum.UNKNOWN else value
 
     history = policy(HistoryPolicy, profile.history, LOOP_QOS.history)
@@ -277,6 +283,8 @@ class ReplayNode(Node):
         self.reader = reader
         self.published = 0
         self.loops = 0
+        self.started = time.monotonic()
+        self.played_s: float | None = None
         self.pubs = {name: self.create_publisher(message_class(topic.msgtype),
                                                  topic.publish_as, rclpy_qos(topic.qos))
                      for name, topic in plan.topics.items()}
@@ -369,6 +377,7 @@ class ReplayNode(Node):
         self.play_once()
         while self.plan.loop:
             self.play_once()
+        self.played_s = time.monotonic() - self.started
         if not self.wait_for_acks():
             print(f'replay: warning: not every message was acknowledged within '
                   f'{ACK_TIMEOUT_S:g} s', file=sys.stderr)
@@ -465,20 +474,20 @@ def _replay(plan: ReplayPlan, reader: BagReader, ros_argv: list[str],
         print(f'replay: bad ROS arguments: {_one_line(err)}', file=sys.stderr)
         return 2
     node = None
-    started = time.monotonic()
     try:
         node = ReplayNode(plan, reader)
         node.wait_for_subscribers(options.wait_for_subscribers, options.wait_timeout)
-        started = time.monotonic()
+        node.started = time.monotonic()
         node.run()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if node is not None:
+            played = node.played_s if node.played_s is not None else \
+                time.monotonic() - node.started
             print(f'replay: published {node.published} messages of {len(plan.topics)} '
-                  f'topic(s) in {time.monotonic() - started:.3f} s ({node.loops} complete '
-                  f'pass(es); recorded span {plan.span_s:.3f} s, rate {plan.rate:g})',
-                  flush=True)
+                  f'topic(s) in {played:.3f} s ({node.loops} complete pass(es); recorded '
+                  f'span {plan.span_s:.3f} s, rate {plan.rate:g})', flush=True)
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -34,7 +34,7 @@ from servo_sim.core.blocks import PController
 from servo_sim.core.cdr import decode_clock, decode_joint_state
 from servo_sim.nodes.replay import (message_class, offered_qos, parse_remaps, plan_replay,
                                     publish_name, ReplayError, rclpy_qos, Schedule,
-                                    select_topics)
+                                    select_topics, split_ros_args)
 from servo_sim.params import P_CONTROLLER
 
 from graph_support import exe, run_experiment
@@ -46,6 +46,13 @@ COLLECT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100_000,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 TIMEOUT_S = 30.0
+
+
+def on_wire(data: bytes) -> bytes:
+    """A payload as another process receives it: Fast DDS pads every serialized payload to a
+    multiple of 4 bytes (RTPS submessage alignment) with zeros the receiver cannot tell from
+    data.  An in-process recording (or a foreign writer) can hold unpadded payloads."""
+    return data + bytes(-len(data) % 4)
 
 
 def _messages(bag: Path, topics: Iterable[str] | None = None) -> dict[str, list]:
@@ -186,18 +193,44 @@ def test_replay_reproduces_the_recording(recorded, ros_env, ns, tmp_path, collec
     total = sum(len(bag[t]) for t in replayed)
     assert f'published {total} messages of {len(replayed)} topic(s)' in out
     for topic in replayed:                                   # byte-identical, same order
-        assert collector.data(topic) == [d for _, d in bag[topic]], topic
+        assert collector.data(topic) == [on_wire(d) for _, d in bag[topic]], topic
+    for topic in LOOP:                                       # (no padding on loop topics)
+        assert all(on_wire(d) == d for _, d in bag[topic]), topic
     assert collector.data('/clock') == [d for _, d in bag['/clock']]    # --clock == recorded
     again_bag = _messages(again)                             # the recorder's bag is the same
     for topic in LOOP:
         assert again_bag[ns + topic] == bag[topic], topic
-    # timing: arrival span ~ recorded span / rate (loose: the CPU is shared)
-    arrivals = [t for t, _ in collector.got['/joint_states']]
-    expected = (bag['/joint_states'][-1][0] - bag['/joint_states'][0][0]) / rate
-    span = arrivals[-1] - arrivals[0]
-    assert 0.5 * expected <= span <= 3.0 * expected, (span, expected)
-    middle = arrivals[len(arrivals) // 2] - arrivals[0]      # and evenly spread
-    assert 0.25 * expected <= middle <= 0.5 * span + 0.25 * expected, (middle, span)
+    _assert_timing([t for t, _ in collector.got['/joint_states']],
+                   [t for t, _ in bag['/joint_states']], rate, spread=False)
+
+
+def _assert_timing(arrivals: list[int], logged: list[int], rate: float, *,
+                   spread: bool = True) -> None:
+    """Arrival span ~ recorded span / rate, loosely (the CPU is shared with other runs);
+    ``spread``: also the middle 80 % of the messages (the first ones may come bunched while
+    the subscription completes its matching; a message is never sent before it is due)."""
+    windows = [(0, len(arrivals) - 1)]
+    if spread:
+        windows.append((len(arrivals) // 10, len(arrivals) * 9 // 10))
+    for first, last in windows:
+        expected = (logged[last] - logged[first]) / rate
+        span = arrivals[last] - arrivals[first]
+        assert 0.5 * expected <= span <= 3.0 * expected, (first, last, span, expected)
+
+
+def test_timing_follows_the_recording(recorded, ros_env, ns, collector_factory):
+    """One topic (the test node keeps up easily): messages come at log time / rate."""
+    rate = 2.5
+    logged = [t for t, _ in _messages(recorded, ['/joint_states'])['/joint_states']]
+    collector = collector_factory({'/joint_states': 'sensor_msgs/msg/JointState'})
+    proc = _replay(recorded, ['--topics', 'joint_states', '--rate', str(rate),
+                              '--wait-for-subscribers', '1'], ros_env, ns)
+    collector.spin_until(lambda: len(collector.got['/joint_states']) == len(logged),
+                         'joint_states', proc)
+    out, _ = _finish(proc)
+    _assert_timing([t for t, _ in collector.got['/joint_states']], logged, rate)
+    played = float(out.split(' in ')[1].split(' s ')[0])     # the replay's own account
+    assert 0.5 <= played / ((logged[-1] - logged[0]) / 1e9 / rate) <= 3.0, out
 
 
 # --- 2. controller regression -------------------------------------------------------------
@@ -335,13 +368,16 @@ def test_broken_bags_fail_with_one_line(recorded, ros_env, tmp_path):
         assert out == '', name
 
 
-def test_bad_command_lines(recorded, ros_env):
-    for args, code, text in ((['--topics', 'nope'], 1, 'no topic /nope'),
-                             (['--remap', 'nope:=x'], 1, 'no topic /nope'),
-                             (['--remap', 'reference'], 1, 'expected FROM:=TO'),
-                             (['--rate', '0'], 2, '--rate'),
-                             (['--ros-args', '-r', 'bad'], 2, 'bad ROS arguments')):
-        proc = _replay(recorded, args, ros_env)
+def test_bad_command_lines(recorded, ros_env, ns):
+    cases = ((['--topics', 'nope'], 1, 'no topic /nope'),
+             (['--topics', 'reference', '--wait-for-subscribers', '1', '--wait-timeout', '0.2',
+               *in_ns(ns)], 1, f'waiting for 1 subscriber(s) on {ns}/reference'),
+             (['--remap', 'nope:=x'], 1, 'no topic /nope'),
+             (['--remap', 'reference'], 1, 'expected FROM:=TO'),
+             (['--rate', '0'], 2, '--rate'),
+             (['--ros-args', '-r', 'bad'], 2, 'bad ROS arguments'))
+    procs = [_replay(recorded, args, ros_env) for args, _, _ in cases]
+    for proc, (args, code, text) in zip(procs, cases):
         _, err = proc.communicate(timeout=TIMEOUT_S)
         assert proc.returncode == code, (args, err)
         assert text in err and 'Traceback' not in err, (args, err)
@@ -373,21 +409,28 @@ def test_foreign_mcap_ros2_bag_replays(ros_env, ns, tmp_path, collector_factory)
         writer = Ros2Writer(f)
         joint = writer.register_msgdef('sensor_msgs/msg/JointState',
                                        message_definition('sensor_msgs/msg/JointState'))
+        note = writer.register_msgdef('std_msgs/msg/String', 'string data')
         for k in range(100):
             t = 5 * 10**9 + k * 2 * 10**6
             stamp = {'sec': t // 10**9, 'nanosec': t % 10**9}
             writer.write_message('/elbow/joint_states', joint, {
                 'header': {'stamp': stamp, 'frame_id': 'base'}, 'name': ['elbow'],
                 'position': [0.01 * k], 'velocity': [1.0], 'effort': []}, log_time=t)
+            if k % 10 == 0:
+                writer.write_message('/note', note, {'data': 'x' * (k // 10)}, log_time=t)
         writer.finish()
-    recorded = [d for _, d in _messages(path)['/elbow/joint_states']]
-    collector = collector_factory({'/wrist/joint_states': 'sensor_msgs/msg/JointState'})
+    bag = _messages(path)
+    recorded = [d for _, d in bag['/elbow/joint_states']]
+    collector = collector_factory({'/wrist/joint_states': 'sensor_msgs/msg/JointState',
+                                   '/note': 'std_msgs/msg/String'})
     proc = _replay(path, ['--rate', '4', '--remap', 'elbow/joint_states:=wrist/joint_states',
                           '--wait-for-subscribers', '1'], ros_env, ns)
-    collector.spin_until(lambda: len(collector.got['/wrist/joint_states']) == 100, 'foreign',
-                         proc)
+    collector.spin_until(lambda: len(collector.got['/wrist/joint_states']) == 100
+                         and len(collector.got['/note']) == 10, 'foreign', proc)
     _finish(proc)
     assert collector.data('/wrist/joint_states') == recorded
+    notes = [d for _, d in bag['/note']]                     # unpadded CDR from mcap_ros2
+    assert collector.data('/note') == [on_wire(d) for d in notes] != notes
     assert [decode_joint_state(d).position[0] for d in recorded] == [0.01 * k
                                                                      for k in range(100)]
 
@@ -434,5 +477,11 @@ def test_helpers(recorded):
     assert (qos.reliability, qos.durability, qos.depth) == (
         ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.VOLATILE, 7)
     assert qos.lifespan.nanoseconds == 5 * 10**8
+    assert rclpy_qos(QosProfile(liveliness='manual_by_node')).liveliness == \
+        rclpy_qos(None).liveliness                            # not in rclpy: the loop QoS
+    assert split_ros_args(['b', '--remap', 'a:=b', '--ros-args', '-r', 'x:=y', '--', '--loop',
+                           '--ros-args', '-p', 'p:=1']) == (
+        ['b', '--remap', 'a:=b', '--loop'],
+        ['--ros-args', '-r', 'x:=y', '--', '--ros-args', '-p', 'p:=1'])
     schedule = Schedule(2.0, 1000, 10**9)
     assert schedule.due_ns(10**9) == 1000 and schedule.due_ns(2 * 10**9) == 1000 + 5 * 10**8
