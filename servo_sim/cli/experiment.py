@@ -44,6 +44,7 @@ EXPECTED_SUBSCRIBERS = {
 CONNECT_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 5.0
 DRAIN_TIMEOUT_S = 120.0
+DRAIN_QUIET_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -161,6 +162,7 @@ class Runner:
         self.changes = sorted(changes, key=lambda c: c.tick)
         self.applied: list[tuple[int, ScheduledChange]] = []
         self._executor: Any = None
+        self._stop: Any = lambda: False
         self.out = out
         duration = config[EXPERIMENT]['duration'] if duration is None else duration
         if not duration > 0:
@@ -196,8 +198,9 @@ class Runner:
     # -- separate processes ------------------------------------------------------------------
     def _run_processes(self, params: Path) -> None:
         import rclpy
+        from servo_sim.nodes.runtime import init
         logdir = Path(tempfile.mkdtemp(prefix='servo_sim_logs_'))
-        rclpy.init(args=[])
+        self._stop = init([])
         node = None
         try:
             node = self._monitor_node(rclpy)
@@ -215,8 +218,11 @@ class Runner:
             self._connect(node, self._check_children)
             self._start_plant(node)
             self._loop_start = time.monotonic()
+            mcap = self.out / f'{self.out.name}_0.mcap'
             self._wait_done(node, lambda: self._check_children(done_ok=True),
-                            lambda: self.procs[RECORDER].poll() is not None)
+                            lambda: self.procs[RECORDER].poll() is not None,
+                            drained=lambda: mcap.stat().st_size if mcap.exists() else 0,
+                            close=lambda: self.procs[RECORDER].send_signal(signal.SIGINT))
             self._stop_children()
             code = self.procs[RECORDER].returncode
             if code != 0:
@@ -276,7 +282,8 @@ class Runner:
         from servo_sim.nodes.plant import PlantNode
         from servo_sim.nodes.recorder import RecorderNode
         from servo_sim.nodes.step_reference import StepReferenceNode
-        rclpy.init(args=self._ros_args(params))
+        from servo_sim.nodes.runtime import init
+        self._stop = init(self._ros_args(params))
         nodes: list[Any] = []
         try:
             recorder = RecorderNode(on_complete=lambda: None)
@@ -292,8 +299,10 @@ class Runner:
                 self._executor.add_node(n)
             self._connect(monitor, lambda: None)
             self._loop_start = time.monotonic()
-            plant.start()
-            self._wait_done(monitor, lambda: None, lambda: recorder.writer.finished)
+            plant.request_start()
+            self._wait_done(monitor, lambda: None, lambda: recorder.writer.finished,
+                            drained=lambda: recorder.writer.message_count,
+                            close=recorder.close)
         except ServoSimError as err:
             raise ExperimentError(str(err)) from err
         finally:
@@ -318,6 +327,8 @@ class Runner:
 
     def _spin(self, timeout: float = 0.05) -> None:
         self._executor.spin_once(timeout_sec=timeout)
+        if self._stop():
+            raise KeyboardInterrupt  # Ctrl-C/SIGTERM, raised here: between callbacks
 
     def _connect(self, node: Any, check: Any) -> None:
         deadline = time.monotonic() + CONNECT_TIMEOUT_S
@@ -359,15 +370,30 @@ class Runner:
                 raise ExperimentError('plant did not answer ~/start')
             self._spin()
 
-    def _wait_done(self, node: Any, check: Any, done: Any) -> None:
+    def _wait_done(self, node: Any, check: Any, done: Any, *, drained: Any,
+                   close: Any) -> None:
+        """Spin until ``done()``; stall and drain watchdogs.
+
+        Lockstep: the recorder closes itself after the last tick.  Real time (where an
+        overloaded node may skip ticks): once the plant is done and the recorder's output
+        ``drained()`` has not grown for DRAIN_QUIET_S, ``close()`` it.
+        """
         self._last_progress = time.monotonic()
         shown = time.monotonic()
         started = time.monotonic()
         end_stamp = self.ticks * self.ts_ns
+        level, level_since, closed = -1, time.monotonic(), False
         while not done():
             check()
             now = time.monotonic()
             if self.last_stamp >= end_stamp:
+                if not self.lockstep and not closed:
+                    current = drained()
+                    if current != level:
+                        level, level_since = current, now
+                    elif now - level_since > DRAIN_QUIET_S:
+                        close()
+                        closed = True
                 # the plant is done; the recorder may still be writing its backlog
                 if now - self._last_progress > DRAIN_TIMEOUT_S:
                     raise ExperimentError(f'the recorder did not finish within '

@@ -30,6 +30,7 @@ from servo_sim.params import PLANT, seconds_to_ns, tick_ns
 from rclpy.node import Node
 
 _HOUSEKEEPING_S = 0.05
+_MATCH_TIMEOUT_S = 5.0
 _WINDOW = 5000
 
 
@@ -48,6 +49,8 @@ class PlantNode(Node):
         self.names = (values['joint_name'],)
         self.k = 0
         self.started = False
+        self._start_requested = False
+        self._requested_at = 0.0
         self.done = False
         self.disturbance = 0.0
         self.latest_command = 0.0
@@ -82,7 +85,7 @@ class PlantNode(Node):
     def _publish_state(self) -> None:
         stamp = self.k * self.ts_ns
         p = self.plant
-        if self.lockstep:
+        if self.clock_pub is not None:
             self.clock_pub.publish(encode_clock(stamp))
         self.state_pub.publish(encode_joint_state(
             stamp_ns=stamp, names=self.names, position=(p.theta_s,), velocity=(p.omega_s,)))
@@ -110,9 +113,34 @@ class PlantNode(Node):
 
     # -- callbacks -----------------------------------------------------------------------
     def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Any:
-        response.success = self.start()
-        response.message = 'started' if response.success else 'already started'
+        response.success = not self.started and not self._start_requested
+        response.message = 'starting' if response.success else 'already started'
+        self.request_start()
         return response
+
+    def request_start(self) -> None:
+        """Start once every subscriber the graph shows is matched with our publishers.
+
+        Lockstep does not need this (the loop waits and late joiners get the transient-local
+        history), but in real time the plant does not wait for anyone.  After
+        ``_MATCH_TIMEOUT_S`` it starts anyway.
+        """
+        if not self._start_requested:
+            self._start_requested = True
+            self._requested_at = time.monotonic()
+        if self.started:
+            return
+        unmatched = [pub.topic_name for pub in self._publishers_to_match()
+                     if pub.get_subscription_count() < self.count_subscribers(pub.topic_name)]
+        if not unmatched:
+            self.start()
+        elif time.monotonic() - self._requested_at > _MATCH_TIMEOUT_S:
+            self.get_logger().warning(f'starting with unmatched subscribers on {unmatched}')
+            self.start()
+
+    def _publishers_to_match(self) -> list[Any]:
+        pubs = [self.state_pub, self.motor_pub]
+        return pubs + [self.clock_pub] if self.clock_pub is not None else pubs
 
     def _on_disturbance(self, data: bytes) -> None:
         msg = decode_joint_state(data)
@@ -150,10 +178,12 @@ class PlantNode(Node):
     def _housekeeping(self) -> None:
         now = time.monotonic()
         if not self.started:
-            if (self.params.values['autostart']
+            if self._start_requested:
+                self.request_start()
+            elif (self.params.values['autostart']
                     and self.command_sub.get_publisher_count() > 0
                     and self.state_pub.get_subscription_count() > 0):
-                self.start()
+                self.request_start()
             return
         if (self.lockstep and not self.done and not self.stalled
                 and now - self._last_progress > self.params.values['stall_timeout']):

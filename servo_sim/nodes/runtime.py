@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
@@ -21,6 +22,7 @@ import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from servo_sim.errors import ParameterError, ServoSimError
@@ -145,16 +147,46 @@ def spin(nodes: Iterable[Node], *, until: Callable[[], bool] | None = None,
             executor.remove_node(node)
 
 
+class StopRequest:
+    """Set by SIGINT/SIGTERM; the spin loop leaves at its next wake-up (<= 0.1 s).
+
+    rclpy's own handler is disabled so that a signal never raises inside a callback (a
+    recorder interrupted half-way through writing a chunk would tear the bag).
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    def __call__(self) -> bool:
+        return self.requested
+
+    def install(self) -> None:
+        """Route SIGINT and SIGTERM to this flag."""
+        def handler(signum: int, frame: Any) -> None:
+            self.requested = True
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+
+
+def init(args: list[str] | None = None) -> StopRequest:
+    """``rclpy.init`` without rclpy's signal handlers; returns the stop flag it installs."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopRequest()
+    stop.install()
+    return stop
+
+
 def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Shared ``main()``: init, build the node, spin, shut down cleanly.
 
-    A ParameterError (or another ServoSimError) at start-up prints one line and exits 2.
+    A ParameterError (or another ServoSimError) at start-up prints one line and exits 2;
+    SIGINT/SIGTERM end the spin loop between callbacks, then the node is destroyed.
     """
-    rclpy.init(args=args)
+    stop = init(args)
     node = None
     try:
         node = factory()
-        spin([node])
+        spin([node], until=stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ServoSimError as err:
