@@ -479,25 +479,20 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if not args.all and not args.preset:
         _parser().error('give a preset or parameter file, or --all')
-    names = list(PRESETS) if args.all else [args.preset]
-    results: list[Result] = []
     try:
+        if args.all:
+            return _run_all(args)
         changes = tuple(ScheduledChange.parse(text) for text in args.set)
-        for item in names:
-            name, config = load(item)
-            out = args.out if (args.out and not args.all) else Path('bags') / name
-            runner = Runner(name=name, config=config, out=out, duration=args.duration,
-                            single_process=args.single_process, mode=args.mode,
-                            namespace=args.namespace, changes=changes)
-            result = runner.run()
-            for tick, change in runner.applied:
-                print(f'{name}: set {change.node}.{change.name}={change.value} at tick {tick}')
-            results.append(result)
-            print(f'{name}: {result.ticks} ticks in {result.wall_s:.2f} s '
-                  f'({result.ticks / result.wall_s:.0f} ticks/s) -> {result.bag}', flush=True)
-        print(metrics_table(results))
-        if args.all and not args.no_report:
-            return _report([r.bag for r in results])
+        name, config = load(args.preset)
+        runner = Runner(name=name, config=config, out=args.out or Path('bags') / name,
+                        duration=args.duration, single_process=args.single_process,
+                        mode=args.mode, namespace=args.namespace, changes=changes)
+        result = runner.run()
+        for tick, change in runner.applied:
+            print(f'{name}: set {change.node}.{change.name}={change.value} at tick {tick}')
+        print(f'{name}: {result.ticks} ticks in {result.wall_s:.2f} s '
+              f'({result.ticks / result.wall_s:.0f} ticks/s) -> {result.bag}', flush=True)
+        print(metrics_table([result]))
     except KeyboardInterrupt:
         print('experiment: interrupted; every node stopped', file=sys.stderr)
         return 130
@@ -507,11 +502,30 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _run_all(args: argparse.Namespace) -> int:
+    """Every preset, each in a fresh ``experiment`` process (a clean DDS participant: no
+    endpoint of the previous run can linger into the next), then ``report`` on all bags."""
+    bags = []
+    for name in PRESETS:
+        command = executable('experiment') + [name, '--out', str(Path('bags') / name)]
+        for flag, value in (('--duration', args.duration), ('--mode', args.mode),
+                            ('--namespace', args.namespace or None)):
+            if value is not None:
+                command += [flag, str(value)]
+        command += ['--single-process'] if args.single_process else []
+        for text in args.set:
+            command += ['--set', text]
+        done = subprocess.run(command, stdin=subprocess.DEVNULL)
+        if done.returncode != 0:
+            print(f'experiment: preset {name} failed (exit {done.returncode})',
+                  file=sys.stderr)
+            return 1
+        bags.append(Path('bags') / name)
+    return 0 if args.no_report else _report(bags)
+
+
 def _report(bags: list[Path]) -> int:
-    try:
-        from servo_sim.cli import report
-    except ImportError:  # pragma: no cover - report lands with the recorder issue
-        return 0
+    from servo_sim.cli import report
     return report.main([str(b) for b in bags])
 
 
