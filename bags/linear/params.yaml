@@ -1,0 +1,92 @@
+# servo_sim run file of 'linear': every parameter of every node
+/**/plant:
+  ros__parameters:
+    rate_hz: 1000.0
+    mode: lockstep
+    joint_name: joint1
+    armature_resistance: 1.16
+    armature_inductance: 0.000329
+    torque_constant: 0.0603
+    back_emf_constant: 0.0603
+    rotor_inertia: 1.42e-05
+    load_inertia: 1.0
+    rotor_damping: 5.2e-06
+    load_damping: 0.5
+    gear_ratio: 100.0
+    load_torque: 0.0
+    initial_position: 0.0
+    saturation:
+      enabled: false
+      voltage_limit: 48.0
+      current_limit: 0.0
+    friction:
+      model: none
+      coulomb: 0.1
+      stribeck: 0.05
+      viscous: 0.0001
+      bristle_stiffness: 100000.0
+      bristle_damping: 3.0
+      stribeck_velocity: 1.0
+    backlash:
+      enabled: false
+      half_width: 0.01
+    dead_zone:
+      enabled: false
+      half_width: 0.5
+    substeps: 2
+    duration: 3.0
+    autostart: false
+    stall_timeout: 5.0
+/**/encoder:
+  ros__parameters:
+    rate_hz: 1000.0
+    mode: lockstep
+    joint_name: joint1
+    counts_per_revolution: 0
+/**/step_reference:
+  ros__parameters:
+    rate_hz: 1000.0
+    mode: lockstep
+    joint_name: joint1
+    amplitude: 1.0
+    step_time: 0.5
+/**/p_controller:
+  ros__parameters:
+    rate_hz: 1000.0
+    mode: lockstep
+    joint_name: joint1
+    kp: 10.0
+    input_gain: 4.0
+    feedback_gain: 4.0
+/**/lead_compensator:
+  ros__parameters:
+    rate_hz: 1000.0
+    mode: lockstep
+    joint_name: joint1
+    enabled: false
+    t1: 0.036
+    t2: 0.01
+/**/friction_compensator:
+  ros__parameters:
+    rate_hz: 1000.0
+    mode: lockstep
+    joint_name: joint1
+    enabled: false
+    adaptation_gain: 50.0
+    inertia: 0.00011420000000000001
+    torque_estimate: command
+    velocity_deadband: 0.01
+    armature_resistance: 1.16
+    torque_constant: 0.0603
+    back_emf_constant: 0.0603
+    gear_ratio: 100.0
+/**/experiment:
+  ros__parameters:
+    duration: 3.0
+/**/recorder:
+  ros__parameters:
+    output: bags/linear
+    compression: zstd
+    stop_after_ticks: 3001
+    config_file: bags/linear/params.yaml
+    preset: linear
