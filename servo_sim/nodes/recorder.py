@@ -26,11 +26,11 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from servo_sim.bag.qos import LOOP_QOS as BAG_LOOP_QOS
 from servo_sim.bag.qos import QosProfile
 from servo_sim.bag.writer import BagWriter
 from servo_sim.errors import BagError
-from servo_sim.nodes.runtime import (LATEST_QOS, LOOP_QOS, RECORD_QOS, SchemaParameters,
-                                     main_for)
+from servo_sim.nodes.runtime import LATEST_QOS, RECORD_QOS, SchemaParameters, main_for
 from servo_sim.params import RECORDER
 
 #: Loop topics (relative names; /clock absolute) and their types: one message per tick each.
@@ -105,9 +105,9 @@ class RecorderNode(Node):
     def _subscribe(self, topic: str, msg_type: type, type_name: str, qos: Any, *,
                    loop: bool) -> None:
         name = self.resolve_topic_name(topic)
-        offered = LOOP_QOS if qos is RECORD_QOS else qos  # what the publishers offer
-        channel = self.writer.add_topic(name, type_name,
-                                        offered_qos_profiles=[_profile(offered)])
+        # record what the publishers offer (the loop QoS), not the recorder's deeper history
+        offered = BAG_LOOP_QOS if qos is RECORD_QOS else _profile(qos)
+        channel = self.writer.add_topic(name, type_name, offered_qos_profiles=[offered])
         if loop:
             self._loop_counts[channel] = 0
             callback = partial(self._on_loop, channel)

@@ -26,11 +26,15 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from servo_sim.errors import ParameterError, ServoSimError
+from servo_sim.bag.qos import LOOP_QOS as _BAG_LOOP_QOS
 from servo_sim.params import Param, Value, params_of
 
+LOOP_DEPTH = _BAG_LOOP_QOS.depth
+
 #: QoS of every loop topic: reliable, transient-local (late joiners get the start of the
-#: run), keep-last 1000 (1 s at 1 kHz of slack for a slow subscriber).
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+#: run), keep-last 1000 (1 s at 1 kHz of slack for a slow subscriber); the rclpy form of
+#: servo_sim.bag.qos.LOOP_QOS (what bags record as offered).
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LOOP_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: QoS of the recorder's loop subscriptions: compatible with LOOP_QOS, with a reader history
