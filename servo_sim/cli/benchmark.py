@@ -353,6 +353,23 @@ def _euler_window(config: Config, trace: engine.Trace, step: EulerStep,
     return first, end - first, wall, worst_s, worst_g
 
 
+def _time_advance(config: Config, commands: list[float], ts: int, repeat: int) -> np.ndarray:
+    """Per-tick wall times [us] of Plant.advance over ``commands``: the run with least mean."""
+    best: np.ndarray | None = None
+    clock = time.perf_counter_ns
+    for _ in range(repeat):
+        plant = Plant(config[PLANT])
+        times = np.empty(len(commands))
+        for k, u in enumerate(commands):
+            t0 = clock()
+            plant.advance(u, ts)
+            times[k] = clock() - t0
+        if best is None or times.mean() < best.mean():
+            best = times
+    assert best is not None
+    return best * 1e-3
+
+
 def bench_model(report: Report, settings: Settings, config: Config, preset: str) -> None:
     """Section 1: model core speed, Euler baseline, Plant.advance, substeps convergence."""
     out = report.section('model_core', f'1. Model core ({preset}: friction '
@@ -402,19 +419,12 @@ def bench_model(report: Report, settings: Settings, config: Config, preset: str)
                 f't = {first * ts * 1e-9:g} s (at rest before it, where an Euler step is exact), '
                 f'not the whole {sim_s:g} s (~{e_tick_us * ticks * 1e-6 / 60:.0f} min)')
 
-    # Plant.advance alone, fed the recorded drive commands
-    plant = Plant(config[PLANT])
-    commands = [float(v) for v in trace['u_drive'][:-1]]
-    times = np.empty(len(commands))
-    clock = time.perf_counter_ns
-    for k, u in enumerate(commands):
-        t0 = clock()
-        plant.advance(u, ts)
-        times[k] = clock() - t0
-    us = times * 1e-3
+    # Plant.advance alone, fed the recorded drive commands (best of N by mean)
+    us = _time_advance(config, [float(v) for v in trace['u_drive'][:-1]], ts, settings.repeat)
     out.update(plant_advance_us_mean=float(us.mean()), plant_advance_us_p50=float(
         np.percentile(us, 50)), plant_advance_us_p99=float(np.percentile(us, 99)))
-    report.row('Plant.advance per tick (mean)', f'{_num(float(us.mean()))} us',
+    report.row(f'Plant.advance per tick (mean, best of {settings.repeat})',
+               f'{_num(float(us.mean()))} us',
                f'Euler {_num(e_tick_us)} us', f'{_num(e_tick_us / us.mean())} x',
                f'p50 {_num(float(np.percentile(us, 50)))}, p99 '
                f'{_num(float(np.percentile(us, 99)))} us; '

@@ -177,6 +177,7 @@ class Runner:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
         self.last_stamp = -1
+        self.recorder_ready = False
         self._last_progress = time.monotonic()
         self._loop_start = self._loop_end = self._done_at = 0.0
 
@@ -312,7 +313,10 @@ class Runner:
 
     # -- shared ------------------------------------------------------------------------------
     def _monitor_node(self, rclpy: Any) -> Any:
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
+        from std_msgs.msg import Bool
+
         from servo_sim.nodes.recorder import stamp_of
         from servo_sim.nodes.runtime import LOOP_QOS
         node = rclpy.create_node('experiment_monitor', namespace=self.namespace or None)
@@ -322,7 +326,13 @@ class Runner:
             self._last_progress = time.monotonic()
             if not self._loop_end and self.last_stamp >= self.ticks * self.ts_ns:
                 self._loop_end = self._last_progress
+
+        def on_ready(msg: Bool) -> None:
+            self.recorder_ready = msg.data
         node.create_subscription(JointState, 'joint_states', on_state, LOOP_QOS, raw=True)
+        ready_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        node.create_subscription(Bool, f'{RECORDER}/ready', on_ready, ready_qos)
         return node
 
     def _spin(self, timeout: float = 0.05) -> None:
@@ -336,6 +346,8 @@ class Runner:
         while time.monotonic() < deadline:
             check()
             missing = self._missing_endpoints(node)
+            if not missing and not self.recorder_ready:
+                missing = 'the recorder has not matched every loop publisher yet'
             if not missing:
                 return
             self._spin()
@@ -490,8 +502,9 @@ def main(argv: list[str] | None = None) -> int:
         result = runner.run()
         for tick, change in runner.applied:
             print(f'{name}: set {change.node}.{change.name}={change.value} at tick {tick}')
-        print(f'{name}: {result.ticks} ticks in {result.wall_s:.2f} s '
-              f'({result.ticks / result.wall_s:.0f} ticks/s) -> {result.bag}', flush=True)
+        rate = f'{result.ticks / result.loop_s:.0f} ticks/s' if result.loop_s else 'n/a'
+        print(f'{name}: {result.ticks} ticks, loop {result.loop_s:.2f} s ({rate}), '
+              f'{result.wall_s:.2f} s with start-up and checks -> {result.bag}', flush=True)
         print(metrics_table([result]))
     except KeyboardInterrupt:
         print('experiment: interrupted; every node stopped', file=sys.stderr)

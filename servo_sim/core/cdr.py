@@ -236,10 +236,10 @@ def _build_decoder(prefix_end: int, counts: Tuple[int, int, int]) -> Struct:
     return Struct(''.join(fmt))
 
 
-# One layout per message length: (prefix bytes [12:prefix_end], Struct, frame_id, names,
+# Up to 4 layouts per message length: (prefix bytes [12:prefix_end], Struct, frame_id, names,
 # counts). A message whose length and prefix (frame_id, names, position count) match a cached
 # layout is decoded with a single unpack_from.
-_DECODE_CACHE: Dict[int, tuple] = {}
+_DECODE_CACHE: Dict[int, list] = {}
 
 
 def decode_joint_state(data: bytes) -> JointStateData:
@@ -250,9 +250,8 @@ def decode_joint_state(data: bytes) -> JointStateData:
     if data.__class__ is not bytes:
         data = bytes(data)
     size = len(data)
-    entry = _DECODE_CACHE.get(size)
-    if entry is not None:
-        prefix, st, frame_id, names, n_pos, n_vel, n_eff = entry
+    # several layouts can share a size (e.g. position-only and effort-only messages)
+    for prefix, st, frame_id, names, n_pos, n_vel, n_eff in _DECODE_CACHE.get(size, ()):
         if data[12:12 + len(prefix)] == prefix and data[:4] == ENCAPSULATION_HEADER:
             v = st.unpack_from(data, 4)
             i = 2 + n_pos
@@ -271,7 +270,9 @@ def decode_joint_state(data: bytes) -> JointStateData:
         _DECODE_CACHE.clear()
     st = _build_decoder(prefix_end, counts)
     if st.size + 4 <= size:
-        _DECODE_CACHE[size] = (data[12:prefix_end], st, msg.frame_id, msg.names, *counts)
+        layouts = _DECODE_CACHE.setdefault(size, [])
+        layouts.insert(0, (data[12:prefix_end], st, msg.frame_id, msg.names, *counts))
+        del layouts[4:]
     return msg
 
 

@@ -20,11 +20,13 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import qos_profile_parameter_events
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
 
 from servo_sim.bag.qos import LOOP_QOS as BAG_LOOP_QOS
 from servo_sim.bag.qos import QosProfile
@@ -95,12 +97,30 @@ class RecorderNode(Node):
         self.changes: list[dict[str, Any]] = []
         self._loop_counts: dict[int, int] = {}
         self._subs_by_channel: dict[int, Any] = {}
+        self._loop_subs: list[Any] = []
+        self._states_sub: Any = None
         self._subs = []
         for topic, msg_type, type_name in LOOP_TOPICS:
             self._subscribe(topic, msg_type, type_name, RECORD_QOS, loop=True)
         for topic, msg_type, type_name, qos in EVENT_TOPICS:
             self._subscribe(topic, msg_type, type_name, qos, loop=False)
+        ready_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.ready_pub = self.create_publisher(Bool, '~/ready', ready_qos)
+        self._ready_timer = self.create_timer(0.02, self._check_ready)
         self.get_logger().info(f'recording to {self.writer.path}')
+
+    def _check_ready(self) -> None:
+        """Publish ``~/ready`` once every loop publisher the graph shows is matched with us
+        (the runner starts the plant only then, so not even tick 0 can be missed)."""
+        for sub in self._subs_by_channel.values():
+            if sub not in self._loop_subs:
+                continue
+            known = self.count_publishers(sub.topic_name)
+            if sub.get_publisher_count() < known or (known == 0 and sub is self._states_sub):
+                return
+        self._ready_timer.cancel()
+        self.ready_pub.publish(Bool(data=True))
 
     def _subscribe(self, topic: str, msg_type: type, type_name: str, qos: Any, *,
                    loop: bool) -> None:
@@ -118,14 +138,18 @@ class RecorderNode(Node):
         sub = self.create_subscription(msg_type, topic, callback, qos, raw=True)
         self._subs.append(sub)
         self._subs_by_channel[channel] = sub
+        if loop:
+            self._loop_subs.append(sub)
+            if topic == 'joint_states':
+                self._states_sub = sub
 
     def _on_loop(self, channel: int, data: bytes) -> None:
         stamp = stamp_of(data)
         if stamp > self.last_stamp:
             self.last_stamp = stamp
         self.writer.write(channel, data, stamp)
-        self._loop_counts[channel] += 1
-        if self.stop_after and self.complete():
+        count = self._loop_counts[channel] = self._loop_counts[channel] + 1
+        if self.stop_after and count >= self.stop_after and self.complete():
             self.get_logger().info(f'recorded {self.stop_after} ticks on every loop topic')
             self.close()
             self.on_complete()
