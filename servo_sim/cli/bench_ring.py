@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -32,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from servo_sim.cli.experiment import stop_processes
 from servo_sim.core.cdr import encode_clock, encode_joint_state
 from servo_sim.params import PLANT, RECORDER
 
@@ -407,16 +407,7 @@ class Ring:
             executor.spin_once(timeout_sec=0.05)
 
     def _stop(self) -> None:
-        alive = [p for p in self.procs if p.poll() is None]
-        for proc in alive:
-            proc.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + STOP_TIMEOUT_S
-        for proc in alive:
-            try:
-                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_processes(self.procs, STOP_TIMEOUT_S)
         for log in self._logs:
             log.close()
         self._logs.clear()

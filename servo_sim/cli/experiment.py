@@ -122,6 +122,20 @@ def _pdeathsig() -> None:  # pragma: no cover - runs in the child
         pass
 
 
+def stop_processes(procs: Any, timeout: float = STOP_TIMEOUT_S) -> None:
+    """SIGINT every live process, SIGKILL what has not exited after ``timeout`` [s]."""
+    alive = [p for p in procs if p.poll() is None]
+    for proc in alive:
+        proc.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + timeout
+    for proc in alive:
+        try:
+            proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
 def executable(name: str) -> list[str]:
     """Command line of a servo_sim executable (next to this Python, else on PATH)."""
     here = Path(sys.executable).parent / name
@@ -262,16 +276,7 @@ class Runner:
         return (errors or lines or ['no output'])[-1].strip()
 
     def _stop_children(self) -> None:
-        alive = [p for p in self.procs.values() if p.poll() is None]
-        for proc in alive:
-            proc.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + STOP_TIMEOUT_S
-        for proc in alive:
-            try:
-                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_processes(self.procs.values())
 
     # -- one process -------------------------------------------------------------------------
     def _run_in_process(self, params: Path) -> None:
