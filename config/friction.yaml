@@ -2,10 +2,10 @@
 #   ros2 run servo_sim <node> --ros-args --params-file config/friction.yaml
 # or run the whole experiment:  experiment friction
 # Motor and gear defaults (not repeated here): maxon RE 40 148877, see config/README.md.
-experiment:
+/**/experiment:
   ros__parameters:
     duration: 5.0
-plant:
+/**/plant:
   ros__parameters:
     friction:
       model: lugre

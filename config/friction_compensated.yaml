@@ -2,14 +2,14 @@
 #   ros2 run servo_sim <node> --ros-args --params-file config/friction_compensated.yaml
 # or run the whole experiment:  experiment friction_compensated
 # Motor and gear defaults (not repeated here): maxon RE 40 148877, see config/README.md.
-experiment:
+/**/experiment:
   ros__parameters:
     duration: 5.0
-plant:
+/**/plant:
   ros__parameters:
     friction:
       model: lugre
-friction_compensator:
+/**/friction_compensator:
   ros__parameters:
     enabled: true
     adaptation_gain: 2.0

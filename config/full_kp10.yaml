@@ -2,25 +2,25 @@
 #   ros2 run servo_sim <node> --ros-args --params-file config/full_kp10.yaml
 # or run the whole experiment:  experiment full_kp10
 # Motor and gear defaults (not repeated here): maxon RE 40 148877, see config/README.md.
-experiment:
+/**/experiment:
   ros__parameters:
     duration: 5.0
-plant:
+/**/plant:
   ros__parameters:
     friction:
       model: lugre
     backlash:
       enabled: true
       half_width: 0.01
-p_controller:
+/**/p_controller:
   ros__parameters:
     kp: 10.0
-lead_compensator:
+/**/lead_compensator:
   ros__parameters:
     enabled: true
     t1: 0.036
     t2: 0.01
-friction_compensator:
+/**/friction_compensator:
   ros__parameters:
     enabled: true
     adaptation_gain: 10.0

@@ -2,10 +2,10 @@
 #   ros2 run servo_sim <node> --ros-args --params-file config/saturation.yaml
 # or run the whole experiment:  experiment saturation
 # Motor and gear defaults (not repeated here): maxon RE 40 148877, see config/README.md.
-experiment:
+/**/experiment:
   ros__parameters:
     duration: 3.0
-plant:
+/**/plant:
   ros__parameters:
     saturation:
       enabled: true
