@@ -189,7 +189,7 @@ _PLANT = (
     _b('dead_zone.enabled', False, 'Dead zone of the drive input.'),
     _f('dead_zone.half_width', 0.5, 'V', 'Drive inputs within +-half_width give zero voltage.',
        low=0.0),
-    Param('substeps', int, 2, '1', 'Integrator sub-steps per tick (see README: Integrator).',
+    Param('substeps', int, 1, '1', 'Integrator sub-steps per tick (see README: Integrator).',
           low=1, high=10000),
     _f('duration', 0.0, 's', 'Lockstep: stop advancing after this much sim time (0: never).',
        low=0.0),

@@ -164,56 +164,38 @@ def expm(m: np.ndarray) -> np.ndarray:
     return out
 
 
-_Map = tuple[tuple[float, ...], tuple[float, ...], float]
+_Map = tuple[tuple[float, ...], tuple[float, ...]]
 
 
 class Propagators:
-    """Exact discrete-time maps of the plant for a frozen LuGre rate ``a`` (ZOH inputs).
+    """Exact zero-order-hold maps of the friction-free (or static-friction) plant.
 
-    With ``a = lambda_0 |omega| / g(omega)`` frozen, eqs. (2)-(8) are linear in
-    ``x = [i, omega_m, theta_m, z]`` with inputs ``v = [u_a, M, w]``: armature voltage [V],
-    resistant moment [N*m] and the rate correction ``w = (a - a_q) z`` [rad/s] that makes a
-    cached rate ``a_q`` exact to first order.  ``x1 = Phi x0 + Gamma v`` over a step ``h``
-    [s] is the exponential of the augmented matrix, cached per (mode, rate bin); mode 1 holds
-    the current constant (the current limiter is active).
+    Without LuGre bristles the plant is linear in ``x = [i, omega_m, theta_m, z]`` with
+    inputs ``v = [u_a, M]`` (armature voltage [V], resistant moment [N*m]); over a step ``h``
+    [s], ``x1 = Phi x0 + Gamma v`` with ``Phi``, ``Gamma`` from the exponential of the
+    augmented matrix, cached per mode (mode 1 holds the current constant: current limiter
+    active).  :meth:`at` gives the map for any other step length (uncached).
     """
-
-    BINS_PER_E_FOLD = 16
 
     def __init__(self, plant: 'Plant', h: float) -> None:
         self.h = h
         self._plant = plant
-        self._cache: dict[tuple[int, int], _Map] = {}
-        self.finer: Propagators | None = None
+        self._cache: dict[int, _Map] = {}
 
-    def rate_bin(self, a: float) -> int:
-        """Cache bin of a relaxation rate ``a`` [1/s] (-1: a*h negligible, taken as 0)."""
-        if a * self.h < 1e-12:
-            return -1
-        return round(math.log(a) * self.BINS_PER_E_FOLD)
-
-    def get(self, mode: int, rate_bin: int) -> _Map:
-        """(Phi row-major 4x4, Gamma row-major 4x3, a_q) of ``mode`` and ``rate_bin``."""
-        key = (mode, rate_bin)
-        hit = self._cache.get(key)
+    def get(self, mode: int) -> _Map:
+        """(Phi row-major 4x4, Gamma row-major 4x2) of ``mode`` over ``h``."""
+        hit = self._cache.get(mode)
         if hit is None:
-            a_q = 0.0 if rate_bin < 0 else math.exp(rate_bin / self.BINS_PER_E_FOLD)
-            hit = self._build(mode, a_q)
-            if len(self._cache) > 4096:
-                self._cache.clear()
-            self._cache[key] = hit
+            hit = self._cache[mode] = self.at(mode, self.h)
         return hit
 
-    def _build(self, mode: int, a_q: float) -> _Map:
+    def at(self, mode: int, h: float) -> _Map:
+        """The map of ``mode`` over a step of ``h`` [s]."""
         p = self._plant
         r, l_a, km, ke, j = p._r, p._l, p._km, p._ke, p._j
-        lugre = p._model == _LUGRE
-        lam0 = p._lam0 if lugre else 0.0
-        lam1 = p._lam1 if lugre else 0.0
-        m = np.zeros((7, 7))
-        # rows: i, omega, theta, z | columns: i, omega, theta, z, u, M, w
-        m[1] = [km / j, -(p._c + lam1) / j, 0.0, (lam1 * a_q - lam0) / j, 0.0, -1.0 / j,
-                lam1 / j]
+        m = np.zeros((6, 6))
+        # rows: i, omega, theta, z | columns: i, omega, theta, z, u, M
+        m[1] = [km / j, -p._c / j, 0.0, 0.0, 0.0, -1.0 / j]
         if mode == 0 and l_a > 0.0:
             m[0, :5] = [-r / l_a, -ke / l_a, 0.0, 0.0, 1.0 / l_a]
         elif mode == 0:  # L_a = 0: i = (u - K_e omega) / R is algebraic
@@ -221,24 +203,18 @@ class Propagators:
             m[1, 1] -= km * ke / (r * j)
             m[1, 4] = km / (r * j)
         m[2, 1] = 1.0
-        if lugre:
-            m[3, 1], m[3, 3], m[3, 6] = 1.0, -a_q, -1.0
-        e = expm(m * self.h)
-        return tuple(e[:4, :4].ravel().tolist()), tuple(e[:4, 4:].ravel().tolist()), a_q
+        e = expm(m * h)
+        return tuple(e[:4, :4].ravel().tolist()), tuple(e[:4, 4:].ravel().tolist())
 
 
 def _apply(phi: tuple[float, ...], gam: tuple[float, ...], x: tuple[float, float, float, float],
-           u: float, m: float, w: float) -> tuple[float, float, float, float]:
-    """x1 = Phi x + Gamma [u, m, w]."""
+           u: float, m: float) -> tuple[float, float, float, float]:
+    """x1 = Phi x + Gamma [u, m]."""
     i, o, t, z = x
-    return (phi[0] * i + phi[1] * o + phi[2] * t + phi[3] * z
-            + gam[0] * u + gam[1] * m + gam[2] * w,
-            phi[4] * i + phi[5] * o + phi[6] * t + phi[7] * z
-            + gam[3] * u + gam[4] * m + gam[5] * w,
-            phi[8] * i + phi[9] * o + phi[10] * t + phi[11] * z
-            + gam[6] * u + gam[7] * m + gam[8] * w,
-            phi[12] * i + phi[13] * o + phi[14] * t + phi[15] * z
-            + gam[9] * u + gam[10] * m + gam[11] * w)
+    return (phi[0] * i + phi[1] * o + phi[2] * t + phi[3] * z + gam[0] * u + gam[1] * m,
+            phi[4] * i + phi[5] * o + phi[6] * t + phi[7] * z + gam[2] * u + gam[3] * m,
+            phi[8] * i + phi[9] * o + phi[10] * t + phi[11] * z + gam[4] * u + gam[5] * m,
+            phi[12] * i + phi[13] * o + phi[14] * t + phi[15] * z + gam[6] * u + gam[7] * m)
 
 
 class Plant:
@@ -323,7 +299,6 @@ class Plant:
         x = (self.i, self.omega_m, self.theta_m, self.z)
         th_s, w_s = self.theta_s, self.omega_s
         gear, half = self._gear, self._backlash
-        h = maps.h
         for _ in range(self._substeps):
             x0 = x
             x = self._substep(maps, x, u, m_r)
@@ -333,17 +308,39 @@ class Plant:
                 continue
             if x0[1] * x[1] < 0.0:
                 # the gear reversed inside the sub-step: its extremum drags the load too
-                th_s, _ = play(hermite_extremum(x0[2], x[2], x0[1], x[1], h) / gear, th_s,
-                               half)
+                th_s, _ = play(self._extremum(maps, x0, x, u, m_r) / gear, th_s, half)
             th_s, dragged = play(th_g, th_s, half)
             w_s = x[1] / gear if dragged else 0.0
         self.i, self.omega_m, self.theta_m, self.z = x
         self.theta_s, self.omega_s = th_s, w_s
 
-    def _rate(self, omega: float) -> float:
-        """LuGre relaxation rate a = lambda_0 |omega| / g(omega) [1/s]."""
-        g = self._a0 + self._a1 * math.exp(-abs(omega) / self._wsk)
-        return self._lam0 * abs(omega) / g if g > 0.0 else 0.0
+    def _extremum(self, maps: Propagators, x0: tuple[float, float, float, float],
+                  x1: tuple[float, float, float, float], u: float, m_r: float) -> float:
+        """theta_m [rad] where omega_m changes sign inside a sub-step from x0 to x1.
+
+        Cubic Hermite interpolation; for the linear (exact-map) plant the zero of omega_m is
+        then refined by secant steps on the exact map, so the extremum is exact too.
+        """
+        h = maps.h
+        guess = hermite_extremum(x0[2], x1[2], x0[1], x1[1], h)
+        if self._model == _LUGRE or self._limited:
+            return guess
+        lo, hi, w_lo, w_hi = 0.0, h, x0[1], x1[1]
+        for _ in range(40):
+            tau = lo - w_lo * (hi - lo) / (w_hi - w_lo)
+            if not lo < tau < hi:
+                tau = 0.5 * (lo + hi)
+            phi, gam = maps.at(0, tau)
+            x = _apply(phi, gam, x0, u, m_r)
+            if self._model == _COULOMB:
+                return guess  # the set-valued step has no smooth interior to refine
+            if abs(x[1]) < 1e-12 * (abs(x0[1]) + abs(x1[1])) or hi - lo < 1e-15:
+                return x[2]
+            if (x[1] > 0.0) == (w_lo > 0.0):
+                lo, w_lo = tau, x[1]
+            else:
+                hi, w_hi = tau, x[1]
+        return x[2]
 
     def _substep(self, maps: Propagators, x: tuple[float, float, float, float], u: float,
                  m_r: float) -> tuple[float, float, float, float]:
@@ -353,8 +350,8 @@ class Plant:
         elif self._model == _COULOMB:
             x1 = self._coulomb(maps, mode, x, u, m_r)
         else:
-            phi, gam, _ = maps.get(mode, -1)
-            x1 = _apply(phi, gam, x, u, m_r, 0.0)
+            phi, gam = maps.get(mode)
+            x1 = _apply(phi, gam, x, u, m_r)
         if self._l == 0.0 and mode == 0:
             x1 = ((u - self._ke * x1[1]) / self._r,) + x1[1:]
         imax = self._imax
@@ -412,15 +409,15 @@ class Plant:
     def _coulomb(self, maps: Propagators, mode: int, x: tuple[float, float, float, float],
                  u: float, m_r: float) -> tuple[float, float, float, float]:
         """Static Coulomb + viscous friction: the Coulomb force is set-valued at the step end."""
-        phi, gam, _ = maps.get(mode, -1)
-        free = _apply(phi, gam, x, u, m_r, 0.0)
-        slope = gam[4]  # d omega1 / d M  (< 0)
+        phi, gam = maps.get(mode)
+        free = _apply(phi, gam, x, u, m_r)
+        slope = gam[3]  # d omega1 / d M  (< 0)
         a0 = self._a0
         if a0 <= 0.0 or slope == 0.0:
             return free
         s = -free[1] / (a0 * slope)  # the Coulomb fraction that stops the rotor at the step end
         s = 1.0 if s > 1.0 else -1.0 if s < -1.0 else s
-        return _apply(phi, gam, x, u, m_r + a0 * s, 0.0)
+        return _apply(phi, gam, x, u, m_r + a0 * s)
 
     def _mechanical(self, d2: float, p2: float, w0: float, z0: float,
                     h: float) -> tuple[float, float]:
