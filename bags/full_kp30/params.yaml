@@ -33,7 +33,7 @@
     dead_zone:
       enabled: false
       half_width: 0.5
-    substeps: 2
+    substeps: 1
     duration: 5.0
     autostart: false
     stall_timeout: 5.0
