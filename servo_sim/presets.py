@@ -10,7 +10,7 @@ from typing import Any
 import yaml
 
 from servo_sim.errors import ParameterError
-from servo_sim.params import LOOP_NODES, PLANT, RECORDER, SCHEMA, Config, load_config
+from servo_sim.params import LOOP_NODES, RECORDER, SCHEMA, Config, load_config
 
 #: Presets in the order of the paper's figures (SPEC §4).
 PRESETS = ('linear', 'saturation', 'friction', 'friction_compensated', 'backlash',
@@ -71,5 +71,4 @@ def run_nodes() -> tuple[str, ...]:
     return LOOP_NODES + (RECORDER,)
 
 
-__all__ = ['PRESETS', 'PLANT', 'config_dir', 'load', 'params_file_text', 'resolve',
-           'run_nodes']
+__all__ = ['PRESETS', 'config_dir', 'load', 'params_file_text', 'resolve', 'run_nodes']
