@@ -16,8 +16,8 @@ from typing import Any
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from servo_sim.core.cdr import JointStateData, decode_joint_state, encode_joint_state
-from servo_sim.nodes.runtime import LOOP_QOS, SchemaParameters
+from servo_sim.core.cdr import CdrError, JointStateData, decode_joint_state, encode_joint_state
+from servo_sim.nodes.runtime import LOOP_QOS, SchemaParameters, reject
 
 
 class TickInputs:
@@ -77,12 +77,17 @@ class BlockNode(Node):
         self.block.set(name, value)
 
     def _on_message(self, topic: str, data: bytes) -> None:
-        msg = decode_joint_state(data)
-        ready = self.ticks.put(topic, msg.stamp_ns, msg)
-        if ready is None:
+        try:
+            msg = decode_joint_state(data)
+            ready = self.ticks.put(topic, msg.stamp_ns, msg)
+            if ready is None:
+                return
+            self.params.apply_pending()
+            out = self.compute(msg.stamp_ns, *ready)
+        except (CdrError, IndexError) as err:
+            reject(self, topic, err)
             return
-        self.params.apply_pending()
-        self.publisher.publish(self.compute(msg.stamp_ns, *ready))
+        self.publisher.publish(out)
 
     def compute(self, stamp_ns: int, *inputs: JointStateData) -> bytes:
         """Return the serialized output message of the tick stamped ``stamp_ns`` [ns]."""

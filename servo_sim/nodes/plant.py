@@ -19,15 +19,15 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from servo_sim.core.cdr import decode_joint_state, encode_clock, encode_joint_state
+from servo_sim.core.cdr import CdrError, decode_joint_state, encode_clock, encode_joint_state
 from servo_sim.core.plant import Plant
-from servo_sim.nodes.runtime import LATEST_QOS, LOOP_QOS, SchemaParameters, main_for
+from servo_sim.nodes.runtime import LATEST_QOS, LOOP_QOS, SchemaParameters, main_for, reject
 from servo_sim.params import PLANT, seconds_to_ns, tick_ns
-from rclpy.node import Node
 
 _HOUSEKEEPING_S = 0.05
 _MATCH_TIMEOUT_S = 5.0
@@ -143,12 +143,18 @@ class PlantNode(Node):
         return pubs + [self.clock_pub] if self.clock_pub is not None else pubs
 
     def _on_disturbance(self, data: bytes) -> None:
-        msg = decode_joint_state(data)
-        if msg.effort:
-            self.disturbance = msg.effort[0]
+        try:
+            self.disturbance = decode_joint_state(data).effort[0]
+        except (CdrError, IndexError) as err:
+            reject(self, 'disturbance', err)
 
     def _on_command(self, data: bytes) -> None:
-        msg = decode_joint_state(data)
+        try:
+            msg = decode_joint_state(data)
+            msg.effort[0]
+        except (CdrError, IndexError) as err:
+            reject(self, 'drive_command', err)
+            return
         stamp = msg.stamp_ns
         sent = self._published_at.pop(stamp // self.ts_ns, None)
         if sent is not None:

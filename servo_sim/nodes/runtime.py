@@ -126,6 +126,12 @@ def _first_line(err: Exception, spec: Param) -> str:
     return f'parameter {spec.name!r}: {text}; expected {spec.allowed}'
 
 
+def reject(node: Node, topic: str, err: Exception) -> None:
+    """Log (throttled) and drop a message a node cannot use; the node keeps running."""
+    why = 'a value it needs is missing' if isinstance(err, IndexError) else str(err)
+    node.get_logger().error(f'ignored a message on {topic}: {why}', throttle_duration_sec=1.0)
+
+
 def make_executor() -> Any:
     """The executor every servo_sim process uses."""
     from rclpy.experimental import EventsExecutor

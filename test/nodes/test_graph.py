@@ -233,3 +233,47 @@ def test_two_namespaced_graphs_side_by_side(ros_env, tmp_path):
             assert all(name.startswith(ns) or name == '/parameter_events'
                        for name in reader.topics)
         _assert_equals_engine(out)
+
+
+def test_bad_message_is_dropped_and_the_node_keeps_running(ros_env):
+    """A JointState without the position the encoder needs is logged and dropped; the next
+    good message is still measured."""
+    import rclpy
+    from sensor_msgs.msg import JointState
+
+    from servo_sim.core.cdr import decode_joint_state, encode_joint_state
+    from servo_sim.nodes.runtime import LOOP_QOS, make_executor
+
+    proc = subprocess.Popen([exe('encoder')], env=ros_env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    rclpy.init()
+    node = rclpy.create_node('test_bad_input')
+    executor = make_executor()
+    executor.add_node(node)
+    got = []
+    pub = node.create_publisher(JointState, 'joint_states', LOOP_QOS)
+    node.create_subscription(JointState, 'measured_joint_states',
+                             lambda data: got.append(decode_joint_state(data)), LOOP_QOS,
+                             raw=True)
+    try:
+        deadline = time.monotonic() + 30
+        while pub.get_subscription_count() < 1 or node.count_publishers(
+                'measured_joint_states') < 1:
+            assert time.monotonic() < deadline, 'encoder never appeared'
+            executor.spin_once(timeout_sec=0.05)
+        pub.publish(encode_joint_state(stamp_ns=1, names=('joint1',), position=()))
+        pub.publish(b'\x00\x01\x00\x00garbage')
+        pub.publish(encode_joint_state(stamp_ns=2, names=('joint1',), position=(0.25,),
+                                       velocity=(1.5,)))
+        while not got:
+            assert time.monotonic() < deadline, 'no measurement for the good message'
+            executor.spin_once(timeout_sec=0.05)
+        assert got[0].stamp_ns == 2 and got[0].position == (0.25,)
+        assert proc.poll() is None
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=10)
+    assert proc.returncode == 0
+    assert 'ignored a message on joint_states' in stderr
