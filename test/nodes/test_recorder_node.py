@@ -202,19 +202,27 @@ def test_graph_bag_opens_with_rosbags_and_mcap(ros_env, tmp_path):
 
 
 # --- Ctrl-C and SIGKILL of a standalone recorder ------------------------------------------
-def test_sigint_closes_the_bag_while_the_graph_publishes(ros_env, tmp_path):
-    out = tmp_path / 'standalone'
+def _stop_recorder_mid_run(out, ros_env, tmp_path, signum):
+    """Record a running graph into ``out``, stop the recorder with ``signum`` mid-run while
+    the graph still publishes; return the recorder's exit code."""
     recorder = _start_recorder(out, ros_env, tmp_path / 'recorder.log')
     graph = _start_graph(tmp_path / 'graph', ros_env, 60.0, tmp_path / 'graph.log')
     try:
         _wait_for(lambda: _min_loop_count(out) >= MID_RUN_MESSAGES,
                   f'{MID_RUN_MESSAGES} recorded messages on every loop topic',
                   RECORD_TIMEOUT_S, (recorder, graph))
-        assert _stop(recorder, signal.SIGINT) == 0, (tmp_path / 'recorder.log').read_text()
+        code = _stop(recorder, signum)
         assert graph.poll() is None, 'the graph must still be publishing'
     finally:
         _stop(recorder, signal.SIGKILL)
         _stop(graph)
+    return code
+
+
+def test_sigint_closes_the_bag_while_the_graph_publishes(ros_env, tmp_path):
+    out = tmp_path / 'standalone'
+    code = _stop_recorder_mid_run(out, ros_env, tmp_path, signal.SIGINT)
+    assert code == 0, (tmp_path / 'recorder.log').read_text()
     log = (tmp_path / 'recorder.log').read_text(errors='replace')
     # a SIGINT must not interrupt a write half-way (KeyboardInterrupt inside
     # BagWriter.write leaves a torn record in the last chunk / counts off by one)
@@ -234,17 +242,7 @@ def test_sigint_closes_the_bag_while_the_graph_publishes(ros_env, tmp_path):
 
 def test_sigkill_mid_run_leaves_a_readable_bag(ros_env, tmp_path):
     out = tmp_path / 'killed'
-    recorder = _start_recorder(out, ros_env, tmp_path / 'recorder.log')
-    graph = _start_graph(tmp_path / 'graph', ros_env, 60.0, tmp_path / 'graph.log')
-    try:
-        _wait_for(lambda: _min_loop_count(out) >= MID_RUN_MESSAGES,
-                  f'{MID_RUN_MESSAGES} recorded messages on every loop topic',
-                  RECORD_TIMEOUT_S, (recorder, graph))
-        assert _stop(recorder, signal.SIGKILL) == -signal.SIGKILL
-        assert graph.poll() is None, 'the graph must still be publishing'
-    finally:
-        _stop(recorder, signal.SIGKILL)
-        _stop(graph)
+    assert _stop_recorder_mid_run(out, ros_env, tmp_path, signal.SIGKILL) == -signal.SIGKILL
     assert not (out / 'metadata.yaml').exists()
     with BagReader(out) as reader:
         assert not reader.complete
