@@ -25,8 +25,9 @@ import numpy as np
 from servo_sim.params import PLANT, Value, defaults, tick_ns, validate
 
 _NO_FRICTION, _LUGRE, _COULOMB = 'none', 'lugre', 'coulomb_viscous'
-_TOL_THETA = 3e-10   # local error bound of a LuGre sub-step on theta_m [rad]
-_MAX_DEPTH = 12      # at most 2**8 refinements of one sub-step
+_TOL_THETA = 1e-10   # local error bound of a LuGre sub-step on theta_m [rad]
+_MAX_DEPTH = 12      # at most 2**12 refinements of one sub-step
+_FAST_SLIDING = 20.0  # |omega| / omega_sk above which LuGre is Coulomb + viscous
 
 
 def stribeck_curve(omega: float, params: Mapping[str, Any]) -> float:
@@ -273,6 +274,8 @@ class Plant:
         self._backlash = p['backlash.half_width'] if p['backlash.enabled'] else -1.0
         self._substeps = p['substeps']
         self._maps: dict[int, Propagators] = {}
+        # sliding fast path threshold [rad/s] (0: off, e.g. without a Stribeck curve scale)
+        self._w_fast = _FAST_SLIDING * self._wsk if self._a0 + self._a1 > 0.0 else 0.0
 
     def propagators(self, dt_ns: int) -> Propagators:
         """The cached exact maps for a tick of ``dt_ns`` [ns]."""
@@ -370,8 +373,25 @@ class Plant:
 
     def _lugre(self, maps: Propagators, mode: int, x: tuple[float, float, float, float],
                u: float, m_r: float) -> tuple[float, float, float, float]:
-        """LuGre sub-step: implicit midpoint with exact bristle relaxation, refined by step
-        doubling until the local error on theta_m is below ``_TOL_THETA`` [rad]."""
+        """LuGre sub-step.
+
+        Fast sliding (|omega| >= 20 omega_sk on both ends, same sign): the bristles sit at
+        their steady state z = g(omega)/lambda_0 sign(omega) (relaxation rate a*h >= 30) and
+        g(omega) = alpha_0 within alpha_1 e^-20, so M_f = alpha_0 sign(omega) + alpha_2 omega
+        and the exact linear map integrates the step.  Otherwise: implicit midpoint with exact
+        bristle relaxation, refined by step doubling until the local error on theta_m is
+        below ``_TOL_THETA`` [rad].
+        """
+        w0 = x[1]
+        fast = self._w_fast
+        if fast > 0.0 and abs(w0) >= fast:
+            s = 1.0 if w0 > 0.0 else -1.0
+            phi, gam = maps.get(mode)
+            x1 = _apply(phi, gam, x, u, m_r + s * self._a0)
+            if s * x1[1] >= fast and self._lam0 * fast / (self._a0 + self._a1) * maps.h >= 30.0:
+                w1 = x1[1]
+                g = self._a0 + self._a1 * math.exp(-abs(w1) / self._wsk)
+                return x1[0], w1, x1[2], s * g / self._lam0
         return self._refine(x, u, m_r, maps.h, 0, mode == 1)
 
     def _refine(self, x: tuple[float, float, float, float], u: float, m_r: float, h: float,
