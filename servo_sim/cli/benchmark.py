@@ -447,14 +447,13 @@ def bench_model(report: Report, settings: Settings, config: Config, preset: str)
 def _graph_run(config: Config, preset: str, *, single: bool, duration: float,
                domains: Domains, workdir: Path) -> dict[str, float]:
     """One experiment run through the Runner; loop-phase figures."""
-    from servo_sim.cli import experiment
     from servo_sim.cli.bench_ring import CpuWatch
     from servo_sim.cli.experiment import Runner
-    experiment.DRAIN_TIMEOUT_S = min(experiment.DRAIN_TIMEOUT_S, DRAIN_TIMEOUT_S)
     with domains.fresh() as (domain, namespace):
         out = workdir / f'graph_{"sp" if single else "mp"}_{domain}'
         runner = Runner(name=preset, config=config, out=out, duration=duration,
-                        single_process=single, namespace=namespace, progress=False)
+                        single_process=single, namespace=namespace, progress=False,
+                        drain_timeout=DRAIN_TIMEOUT_S)
         watch = CpuWatch(lambda: {name: p.pid for name, p in list(runner.procs.items())},
                          lambda: getattr(runner, '_loop_start', 0.0),
                          lambda: getattr(runner, '_loop_end', 0.0))
@@ -690,7 +689,7 @@ def _realtime_run(config: Config, preset: str, duration: float, domains: Domains
     with domains.fresh() as (domain, namespace):
         out = workdir / f'realtime_{domain}'
         Runner(name=preset, config=config, out=out, duration=duration, mode='realtime',
-               namespace=namespace, progress=False).run()
+               namespace=namespace, progress=False, drain_timeout=DRAIN_TIMEOUT_S).run()
     values = _diagnostics(out)
     shutil.rmtree(out, ignore_errors=True)
     if not values:

@@ -28,12 +28,12 @@ from pathlib import Path
 from typing import Any
 
 from servo_sim.cli.report import metrics_table as report_table, write_metrics
+from servo_sim.core.engine import duration_ticks
 from servo_sim.core.metrics import StepInfo, step_metrics
 import yaml
 
 from servo_sim.errors import ExperimentError, ParameterError, ServoSimError
-from servo_sim.params import (EXPERIMENT, LOOP_NODES, PLANT, RECORDER, Config, seconds_to_ns,
-                              tick_ns, validate)
+from servo_sim.params import EXPERIMENT, LOOP_NODES, PLANT, RECORDER, Config, tick_ns, validate
 from servo_sim.presets import PRESETS, load, params_file_text, run_nodes
 
 #: topic -> minimum subscriptions the runner waits for (the recorder is one of them).
@@ -144,8 +144,8 @@ def executable(name: str) -> list[str]:
     found = shutil.which(name)
     if found:
         return [found]
-    module = 'servo_sim.nodes.' + name
-    return [sys.executable, '-m', module]
+    package = 'cli' if name in ('experiment', 'report', 'reindex') else 'nodes'
+    return [sys.executable, '-m', f'servo_sim.{package}.{name}']
 
 
 def run_config(config: Config, *, name: str, out: Path, duration: float,
@@ -158,8 +158,7 @@ def run_config(config: Config, *, name: str, out: Path, duration: float,
     if mode:
         for node in LOOP_NODES:
             run[node]['mode'] = mode
-    ticks = round(seconds_to_ns(duration) / tick_ns(run[PLANT]['rate_hz']))
-    run[RECORDER].update(output=str(out), stop_after_ticks=ticks + 1,
+    run[RECORDER].update(output=str(out), stop_after_ticks=duration_ticks(run) + 1,
                          config_file=str(out / 'params.yaml'), preset=name)
     return run
 
@@ -170,8 +169,9 @@ class Runner:
     def __init__(self, *, name: str, config: Config, out: Path, duration: float | None = None,
                  single_process: bool = False, mode: str | None = None,
                  namespace: str = '', changes: tuple[ScheduledChange, ...] = (),
-                 progress: bool | None = None) -> None:
+                 progress: bool | None = None, drain_timeout: float = DRAIN_TIMEOUT_S) -> None:
         self.name = name
+        self.drain_timeout = drain_timeout
         self.namespace = '/' + namespace.strip('/') if namespace.strip('/') else ''
         self.changes = sorted(changes, key=lambda c: c.tick)
         self.applied: list[tuple[int, ScheduledChange]] = []
@@ -183,7 +183,7 @@ class Runner:
             raise ExperimentError(f'--duration must be > 0 s, not {duration}')
         self.config = run_config(config, name=name, out=out, duration=duration, mode=mode)
         self.ts_ns = tick_ns(self.config[PLANT]['rate_hz'])
-        self.ticks = round(seconds_to_ns(duration) / self.ts_ns)
+        self.ticks = duration_ticks(self.config)
         self.lockstep = self.config[PLANT]['mode'] == 'lockstep'
         self.single_process = single_process
         self.progress = sys.stderr.isatty() if progress is None else progress
@@ -412,9 +412,9 @@ class Runner:
                         close()
                         closed = True
                 # the plant is done; the recorder may still be writing its backlog
-                if now - self._last_progress > DRAIN_TIMEOUT_S:
+                if now - self._last_progress > self.drain_timeout:
                     raise ExperimentError(f'the recorder did not finish within '
-                                          f'{DRAIN_TIMEOUT_S:g} s after the last tick')
+                                          f'{self.drain_timeout:g} s after the last tick')
             elif now - self._last_progress > self.stall_s + 1.0:
                 raise ExperimentError(self._stall_reason(node))
             if self.progress and now - shown > 0.5 and now - started > 2.0:
