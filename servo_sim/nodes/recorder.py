@@ -165,10 +165,6 @@ class RecorderNode(Node):
                                  'name': parameter.name,
                                  'value': parameter_value_to_python(parameter.value)})
 
-    def counts(self) -> dict[str, int]:
-        """Messages written per topic so far."""
-        return {t.name: t.message_count for t in self.writer.topics}
-
     def complete(self) -> bool:
         """True once every published loop topic holds ``stop_after_ticks`` messages.
 
