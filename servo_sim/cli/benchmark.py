@@ -824,6 +824,29 @@ def bench_recorder(report: Report, settings: Settings, trace: engine.Trace,
     report.note(f'{len(messages)} messages ({settings.recorder_ticks} ticks x '
                 f'{topics} topics), best of {settings.repeat}; per message '
                 f'{1e6 / best:.1f} us')
+    ours, theirs = codec_decode_us(messages)
+    out.update(decode_us=ours, rclpy_deserialize_us=theirs)
+    report.row('JointState decode (servo_sim.core.cdr)', f'{_num(ours)} us',
+               f'rclpy deserialize {_num(theirs)} us', f'{_num(theirs / ours)} x',
+               'why the nodes subscribe raw')
+
+
+def codec_decode_us(messages: list[tuple[int, bytes, int]], count: int = 20000
+                    ) -> tuple[float, float]:
+    """Mean decode time [us] of a recorded JointState: our codec vs rclpy's."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    from servo_sim.core.cdr import decode_joint_state
+    data = next(d for _, d, _ in messages if len(d) > 40)
+    start = time.perf_counter()
+    for _ in range(count):
+        decode_joint_state(data)
+    ours = (time.perf_counter() - start) / count * 1e6
+    start = time.perf_counter()
+    for _ in range(count):
+        deserialize_message(data, JointState)
+    return ours, (time.perf_counter() - start) / count * 1e6
 
 
 # -- main ----------------------------------------------------------------------------------
