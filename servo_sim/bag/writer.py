@@ -23,10 +23,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, Dict, List, Mapping, Optional, Type, Union
 
-from mcap.writer import CompressionType, IndexType
-from mcap.writer import LIBRARY_IDENTIFIER as MCAP_LIBRARY
-from mcap.writer import Writer as McapWriter
-
+from servo_sim.bag.mcap_file import McapFileWriter
 from servo_sim.bag.metadata import (
     build_metadata, METADATA_FILE, serialized_metadata, TopicInfo, write_metadata_file)
 from servo_sim.bag.msgdefs import (
@@ -46,35 +43,13 @@ ROSBAG2_RECORD = 'rosbag2'
 CUSTOM_DATA_RECORD = 'servo_sim.custom_data'
 """MCAP metadata record holding the initial custom_data (read back by reindex after a kill)."""
 _U64_MAX = 2 ** 64 - 1
-_COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
-                'none': CompressionType.NONE}
+_COMPRESSION = {'zstd': 'zstd', 'lz4': 'lz4', 'none': ''}
 
 try:
     _VERSION = version('servo_sim')
 except PackageNotFoundError:
     _VERSION = '0.1.0'
-LIBRARY = f'servo_sim/{_VERSION} {MCAP_LIBRARY}'
-
-
-class _Sink:
-    """File wrapper for the MCAP writer that notes when records reached the file."""
-
-    __slots__ = ('file', 'dirty')
-
-    def __init__(self, file: IO[bytes]) -> None:
-        self.file = file
-        self.dirty = False
-
-    def write(self, data: bytes) -> int:
-        self.dirty = True
-        return self.file.write(data)
-
-    def tell(self) -> int:
-        return self.file.tell()
-
-    def flush(self) -> None:
-        self.file.flush()
-        self.dirty = False
+LIBRARY = f'servo_sim/{_VERSION}'
 
 
 def _str_map(mapping: Mapping[str, str], what: str) -> Dict[str, str]:
@@ -116,20 +91,14 @@ class BagWriter:
                    for name, value in (metadata or {}).items()}
         if ROSBAG2_RECORD in records:
             raise BagError(f'{self.path}: metadata record name {ROSBAG2_RECORD!r} is reserved')
-        self._chunk_messages = chunk_messages
         self._file = self._create(overwrite)
-        self._sink = _Sink(self._file)
-        self._mcap = McapWriter(
-            self._sink, chunk_size=chunk_size, compression=_COMPRESSION[compression],
-            index_types=IndexType.ALL, repeat_channels=True, repeat_schemas=True,
-            use_chunking=True, use_statistics=True, use_summary_offsets=True, enable_crcs=True)
+        self._mcap = McapFileWriter(self._file, chunk_size=chunk_size,
+                                    chunk_messages=chunk_messages,
+                                    compression=_COMPRESSION[compression])
         self._schemas: Dict[str, int] = {}
         self._topic_ids: Dict[str, int] = {}
         self._topics: Dict[int, TopicInfo] = {}
         self._counts: Dict[int, int] = {}
-        self._start: Optional[int] = None
-        self._end: Optional[int] = None
-        self._pending = 0
         self._info: Optional[Dict[str, Any]] = None
         try:
             self._mcap.start(profile='ros2', library=LIBRARY)
@@ -137,7 +106,7 @@ class BagWriter:
                 self._mcap.add_metadata(name, value)
             if self._custom_data:
                 self._mcap.add_metadata(CUSTOM_DATA_RECORD, dict(self._custom_data))
-            self._sink.flush()
+            self._file.flush()
         except OSError as err:
             self._file.close()
             raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
@@ -201,7 +170,6 @@ class BagWriter:
             channel_id = self._mcap.register_channel(
                 name, 'cdr', schema_id,
                 {'offered_qos_profiles': qos, 'topic_type_hash': type_hash})
-            self._after_write()
         except OSError as err:
             raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
         self._topic_ids[name] = channel_id
@@ -236,21 +204,6 @@ class BagWriter:
         except OSError as err:
             raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
         self._counts[channel_id] = count
-        if self._start is None or log_time_ns < self._start:
-            self._start = log_time_ns
-        if self._end is None or log_time_ns > self._end:
-            self._end = log_time_ns
-        self._pending += 1
-        if self._sink.dirty:
-            self._after_write()
-        elif self._pending >= self._chunk_messages:
-            self.flush()
-
-    def _after_write(self) -> None:
-        """Push records the MCAP writer emitted (a finished chunk) to the OS."""
-        if self._sink.dirty:
-            self._sink.flush()
-            self._pending = 0
 
     def flush(self) -> None:
         """Close the open chunk (if it holds messages) and flush the file to the OS."""
@@ -259,8 +212,6 @@ class BagWriter:
             self._mcap.flush()
         except OSError as err:
             raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
-        self._sink.dirty = False
-        self._pending = 0
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """Write an MCAP metadata record now (str -> str), e.g. results at the end of a run."""
@@ -270,7 +221,7 @@ class BagWriter:
         record = _str_map(data, f'metadata[{name!r}]')
         try:
             self._mcap.add_metadata(name, record)
-            self._sink.flush()
+            self._file.flush()
         except OSError as err:
             raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
 
@@ -309,8 +260,10 @@ class BagWriter:
         """
         if self._info is not None:
             return self._info
+        seen = self._mcap.message_count > 0
         info = build_metadata(file_name=self.mcap_path.name, topics=self.topics,
-                              start_ns=self._start, end_ns=self._end,
+                              start_ns=self._mcap.message_start_time if seen else None,
+                              end_ns=self._mcap.message_end_time if seen else None,
                               custom_data=self._custom_data)
         self._info = info
         try:

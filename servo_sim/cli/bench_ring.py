@@ -10,11 +10,12 @@ friction_compensator and the recorder/monitor are fan-out.
 
 The floor ring reproduces exactly that: the same nodes and topics (in a namespace of its own),
 the same QoS (LOOP_QOS, the recorder's RECORD_QOS), raw subscriptions, the same executor
-(:func:`servo_sim.nodes.runtime.make_executor` driven by ``spin_once``) and pre-encoded
-JointState/Clock bytes of the sizes the real nodes publish.  A node publishes when it has one
-message of each input (one tick in flight at a time, as in lockstep); nothing is decoded,
-computed or written.  ``python -m servo_sim.cli.bench_ring ROLE --ticks N --namespace NS`` is
-one ring node in a process of its own.
+(:func:`servo_sim.nodes.runtime.make_executor` driven by
+:class:`~servo_sim.nodes.runtime.Spinner`) and pre-encoded JointState/Clock bytes of the
+sizes the real nodes publish.  A node publishes when it has one message of each input (one
+tick in flight at a time, as in lockstep); nothing is decoded, computed or written.
+``python -m servo_sim.cli.bench_ring ROLE --ticks N --namespace NS`` is one ring node in a
+process of its own.
 """
 
 from __future__ import annotations
@@ -290,18 +291,20 @@ class Ring:
         self._seen = 0
         self._last_seen = time.monotonic()
         self._end = 0.0
+        self._spinner: Any = None
 
     def _on_tick(self, count: int) -> None:
         self._seen = count
         self._last_seen = time.monotonic()
         if count == self.ticks + 1:
             self._end = self._last_seen
+            self._spinner.poke()
 
     def run(self) -> RingResult:
         """Start, connect, run ``ticks`` ticks, stop everything; RuntimeError on failure."""
         import rclpy
 
-        from servo_sim.nodes.runtime import make_executor
+        from servo_sim.nodes.runtime import make_executor, Spinner
         rclpy.init(args=[])
         nodes: list[Any] = []
         executor = None
@@ -326,16 +329,17 @@ class Ring:
             executor = make_executor()
             for node in nodes:
                 executor.add_node(node)
-            self._connect(monitor, executor)
+            self._spinner = Spinner(executor, monitor, 0.05)
+            self._connect(monitor)
             roles_pids = dict(zip(roles, (p.pid for p in self.procs)))
             start = 0.0
             watch = CpuWatch(lambda: roles_pids, lambda: start, lambda: self._end)
             watch.start()
-            self._start(monitor, executor)
+            self._start(monitor)
             start = time.monotonic()
             self._last_seen = start
             while not self._end:
-                executor.spin_once(timeout_sec=0.1)
+                self._spinner.spin()
                 if time.monotonic() - self._last_seen > STALL_TIMEOUT_S:
                     raise RuntimeError(f'floor ring stalled at tick {self._seen}')
                 self._check()
@@ -371,7 +375,7 @@ class Ring:
                 out[topic] = (pubs, subs + 1)
         return out
 
-    def _connect(self, monitor: Any, executor: Any) -> None:
+    def _connect(self, monitor: Any) -> None:
         deadline = time.monotonic() + CONNECT_TIMEOUT_S
         expected = self._expected()
         missing = 'nothing yet'
@@ -386,11 +390,11 @@ class Ring:
                     break
             if not missing:
                 return
-            executor.spin_once(timeout_sec=0.05)
+            self._spinner.spin()
         raise RuntimeError(f'floor ring did not connect within {CONNECT_TIMEOUT_S:g} s: '
                            f'{missing}')
 
-    def _start(self, monitor: Any, executor: Any) -> None:
+    def _start(self, monitor: Any) -> None:
         from std_srvs.srv import Trigger
         client = monitor.create_client(Trigger, f'{self.namespace}/ring_{PLANT}/start')
         deadline = time.monotonic() + CONNECT_TIMEOUT_S
@@ -398,13 +402,13 @@ class Ring:
             self._check()
             if time.monotonic() > deadline:
                 raise RuntimeError('floor ring: start service did not appear')
-            executor.spin_once(timeout_sec=0.05)
+            self._spinner.spin()
         future = client.call_async(Trigger.Request())
         while not future.done():
             self._check()
             if time.monotonic() > deadline:
                 raise RuntimeError('floor ring: plant did not answer ~/start')
-            executor.spin_once(timeout_sec=0.05)
+            self._spinner.spin(future)
 
     def _stop(self) -> None:
         stop_processes(self.procs, STOP_TIMEOUT_S)

@@ -45,6 +45,8 @@ CONNECT_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 5.0
 DRAIN_TIMEOUT_S = 120.0
 DRAIN_QUIET_S = 1.0
+#: The runner checks children, stalls, progress and --set changes at least this often [s].
+SLICE_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -75,7 +77,11 @@ class ScheduledChange:
 
 def set_remote_parameter(node: Any, target: str, name: str, value: Any, *,
                          spin: Any, timeout: float = 10.0) -> str:
-    """Set ``name`` on node ``target`` via its set_parameters service; '' or the reason."""
+    """Set ``name`` on node ``target`` via its set_parameters service; '' or the reason.
+
+    ``spin(wake)`` runs the caller's executor for a while, returning early once the future
+    ``wake`` (when not None) is done.
+    """
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
     client = node.create_client(SetParameters, f'{target}/set_parameters')
@@ -84,14 +90,14 @@ def set_remote_parameter(node: Any, target: str, name: str, value: Any, *,
         while not client.service_is_ready():
             if time.monotonic() > deadline:
                 return f'{target}/set_parameters is not available'
-            spin()
+            spin(None)
         request = SetParameters.Request(
             parameters=[Parameter(name, value=value).to_parameter_msg()])
         future = client.call_async(request)
         while not future.done():
             if time.monotonic() > deadline:
                 return f'{target} did not answer'
-            spin()
+            spin(future)
         result = future.result().results[0]
         return '' if result.successful else result.reason
     finally:
@@ -176,6 +182,7 @@ class Runner:
         self.changes = sorted(changes, key=lambda c: c.tick)
         self.applied: list[tuple[int, ScheduledChange]] = []
         self._executor: Any = None
+        self._spinner: Any = None  # servo_sim.nodes.runtime.Spinner on the monitor node
         self._stop: Any = lambda: False
         self.out = out
         duration = config[EXPERIMENT]['duration'] if duration is None else duration
@@ -227,9 +234,10 @@ class Runner:
                         executable(name) + self._ros_args(params),
                         stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                         preexec_fn=_pdeathsig)
-            from servo_sim.nodes.runtime import make_executor
+            from servo_sim.nodes.runtime import make_executor, Spinner
             self._executor = make_executor()
             self._executor.add_node(node)
+            self._spinner = Spinner(self._executor, node, SLICE_S)
             self._connect(node, self._check_children)
             self._start_plant(node)
             self._loop_start = time.monotonic()
@@ -292,17 +300,18 @@ class Runner:
         self._stop = init(self._ros_args(params))
         nodes: list[Any] = []
         try:
-            recorder = RecorderNode(on_complete=lambda: None)
+            recorder = RecorderNode(on_complete=self._poke)
             nodes = [recorder] + [cls() for cls in (
                 PlantNode, EncoderNode, StepReferenceNode, PControllerNode,
                 LeadCompensatorNode, FrictionCompensatorNode)]
             plant = nodes[1]
             monitor = self._monitor_node(rclpy)
             nodes.append(monitor)
-            from servo_sim.nodes.runtime import make_executor
+            from servo_sim.nodes.runtime import make_executor, Spinner
             self._executor = make_executor()
             for n in nodes:
                 self._executor.add_node(n)
+            self._spinner = Spinner(self._executor, monitor, SLICE_S)
             self._connect(monitor, lambda: None)
             self._loop_start = time.monotonic()
             plant.request_start()
@@ -331,17 +340,27 @@ class Runner:
             self._last_progress = time.monotonic()
             if not self._loop_end and self.last_stamp >= self.ticks * self.ts_ns:
                 self._loop_end = self._last_progress
+                self._poke()
+            elif self.changes and self.last_stamp >= self.changes[0].tick * self.ts_ns:
+                self._poke()  # a --set change is due
 
         def on_ready(msg: Bool) -> None:
             self.recorder_ready = msg.data
+            self._poke()
         node.create_subscription(JointState, 'joint_states', on_state, LOOP_QOS, raw=True)
         ready_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
         node.create_subscription(Bool, f'{RECORDER}/ready', on_ready, ready_qos)
         return node
 
-    def _spin(self, timeout: float = 0.05) -> None:
-        self._executor.spin_once(timeout_sec=timeout)
+    def _poke(self) -> None:
+        """End the current :meth:`_spin` early (called from callbacks)."""
+        if self._spinner is not None:
+            self._spinner.poke()
+
+    def _spin(self, wake: Any = None) -> None:
+        """Run callbacks for one slice (<= SLICE_S) or until ``wake`` is done or a poke."""
+        self._spinner.spin(wake)
         if self._stop():
             raise KeyboardInterrupt  # Ctrl-C/SIGTERM, raised here: between callbacks
 
@@ -385,7 +404,7 @@ class Runner:
             self._check_children()
             if time.monotonic() > deadline:
                 raise ExperimentError('plant did not answer ~/start')
-            self._spin()
+            self._spin(wake=future)
 
     def _wait_done(self, node: Any, check: Any, done: Any, *, drained: Any,
                    close: Any) -> None:
@@ -423,7 +442,7 @@ class Runner:
                 print(f'\r{self.name}: tick {k}/{self.ticks} ({100 * k / self.ticks:.0f} %)'
                       f'  {k / (now - started):.0f} ticks/s', end='', file=sys.stderr)
             self._apply_changes(node)
-            self._spin(0.1)
+            self._spin()
         self._done_at = time.monotonic()
         if self.progress and time.monotonic() - started > 2.0:
             print(file=sys.stderr)
@@ -433,7 +452,8 @@ class Runner:
         while self.changes and self.last_stamp >= self.changes[0].tick * self.ts_ns:
             change = self.changes.pop(0)
             reason = set_remote_parameter(node, f'{self.namespace}/{change.node}',
-                                          change.name, change.value, spin=self._spin)
+                                          change.name, change.value,
+                                          spin=lambda wake: self._spin(wake=wake))
             if reason:
                 raise ExperimentError(f'--set {change}: refused: {reason}')
             self.applied.append((self.last_stamp // self.ts_ns, change))

@@ -144,6 +144,8 @@ class RecorderNode(Node):
                 self._states_sub = sub
 
     def _on_loop(self, channel: int, data: bytes) -> None:
+        if self.writer.finished:
+            return  # closed: callbacks already queued in the executor still arrive
         stamp = stamp_of(data)
         if stamp > self.last_stamp:
             self.last_stamp = stamp
@@ -155,9 +157,13 @@ class RecorderNode(Node):
             self.on_complete()
 
     def _on_stamped(self, channel: int, data: bytes) -> None:
+        if self.writer.finished:
+            return
         self.writer.write(channel, data, stamp_of(data))
 
     def _on_parameter_event(self, channel: int, data: bytes) -> None:
+        if self.writer.finished:
+            return
         self.writer.write(channel, data, self.last_stamp)
         event = deserialize_message(data, ParameterEvent)
         for parameter in event.changed_parameters:

@@ -1,9 +1,12 @@
 """The one place where servo_sim meets rclpy's executor, QoS and parameter machinery.
 
-* :func:`spin` drives nodes with rclpy's ``EventsExecutor`` through a blocking
-  ``spin_once(timeout_sec=...)`` loop: in the rclpy 7.1.6 wheels ``EventsExecutor.spin()``
-  busy-loops, ignores signals and drops inter-process messages, while ``spin_once`` works and
-  costs ~10 us per hop in one process (vs ~150-300 us for ``SingleThreadedExecutor``).
+* :class:`Spinner` drives nodes with rclpy's ``EventsExecutor`` in slices: one
+  ``spin_until_future_complete(wake, timeout_sec)`` call runs every callback in C++ until
+  ``wake`` completes.  A timer completes it every ``slice_s`` (the call's own timeout is not
+  honoured while messages keep arriving), a caller's future or :meth:`Spinner.poke` sooner.
+  In the rclpy 7.1.6 wheels ``EventsExecutor.spin()`` busy-loops, ignores signals and drops
+  inter-process messages; ``spin_once`` works but returns to Python after every callback
+  (~7 us of loop overhead per message).  :func:`spin` is the node processes' loop.
 * :class:`SchemaParameters` declares a node's parameters from :mod:`servo_sim.params` with
   descriptors, validates every change with the schema (a refused change keeps the old value)
   and queues accepted changes so they take effect at the node's next tick.
@@ -23,6 +26,7 @@ from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParameters
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from servo_sim.errors import ParameterError, ServoSimError
@@ -138,21 +142,58 @@ def make_executor() -> Any:
     return EventsExecutor()
 
 
+class Spinner:
+    """Runs ``executor`` in slices of at most ``slice_s`` [s] (a timer on ``node`` ends each).
+
+    Between slices the caller checks its stop conditions: a signal flag, a deadline, a
+    finished run.  Idle, the thread sleeps in the executor.
+    """
+
+    def __init__(self, executor: Any, node: Node, slice_s: float = SPIN_TIMEOUT_S) -> None:
+        self.executor = executor
+        self.slice_s = slice_s
+        self._node = node
+        self._wake = Future()
+        self._timer = node.create_timer(slice_s, self.poke)
+
+    def poke(self) -> None:
+        """End the current slice (from a callback; a no-op between slices)."""
+        if not self._wake.done():
+            self._wake.set_result(True)
+
+    def spin(self, wake: Future | None = None) -> None:
+        """Run callbacks for one slice, or until ``wake`` (if given) is done."""
+        if self._wake.done():
+            self._wake = Future()
+        if wake is not None:
+            wake.add_done_callback(lambda _: self.poke())
+        self.executor.spin_until_future_complete(self._wake, timeout_sec=self.slice_s)
+
+    def destroy(self) -> None:
+        """Remove the slice timer from the node."""
+        self._node.destroy_timer(self._timer)
+
+
 def spin(nodes: Iterable[Node], *, until: Callable[[], bool] | None = None,
          executor: Any = None) -> None:
     """Run callbacks of ``nodes`` until shutdown (or ``until()`` is true).
 
-    Blocks in ``spin_once(timeout_sec=0.1)``: idle processes sleep in the middleware.
+    Checks both between :class:`Spinner` slices (<= 0.1 s apart, also under full load).
     """
     executor = executor or make_executor()
     nodes = list(nodes)
     for node in nodes:
         executor.add_node(node)
     context = nodes[0].context if nodes else None
+    spinner = Spinner(executor, nodes[0]) if nodes else None
     try:
         while (context is None or context.ok()) and not (until and until()):
-            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+            if spinner is None:
+                return
+            spinner.spin()
     finally:
+        if spinner is not None and (context is None or context.ok()):
+            spinner.destroy()
         for node in nodes:
             executor.remove_node(node)
 

@@ -100,7 +100,7 @@ def test_bad_runtime_parameter_is_refused_and_node_keeps_running(ros_env):
     from rcl_interfaces.srv import GetParameters
 
     from servo_sim.cli.experiment import set_remote_parameter
-    from servo_sim.nodes.runtime import make_executor
+    from servo_sim.nodes.runtime import make_executor, Spinner
 
     proc = subprocess.Popen([exe('lead_compensator')], env=ros_env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -108,9 +108,7 @@ def test_bad_runtime_parameter_is_refused_and_node_keeps_running(ros_env):
     node = rclpy.create_node('test_client')
     executor = make_executor()
     executor.add_node(node)
-
-    def spin() -> None:
-        executor.spin_once(timeout_sec=0.05)
+    spin = Spinner(executor, node, 0.05).spin
     try:
         reason = set_remote_parameter(node, '/lead_compensator', 't2', -1.0, spin=spin,
                                       timeout=30)

@@ -1,0 +1,266 @@
+"""A chunked, fully indexed MCAP writer with a fast message path (pure; no rclpy).
+
+:class:`McapFileWriter` writes the bytes ``mcap.writer.Writer`` (mcap 1.6.0) writes when it is
+configured as :class:`servo_sim.bag.writer.BagWriter` needs it -- chunked, every index,
+statistics, summary offsets, CRCs of chunks and summary, no data-section CRC -- for the same
+sequence of calls (a test asserts byte equality).  The difference is the cost of a message:
+one ``struct.pack`` and three list appends into the open chunk (about 1 us) instead of the
+library's record objects and stream writes (about 6 us).  Every record except Message is
+serialized by ``mcap.records``.
+
+Chunk policy: the open chunk is written, and the stream flushed to the OS, once it holds
+more than ``chunk_size`` bytes of records or ``chunk_messages`` messages.  Schema and
+Channel records go into the open chunk (as the library does); Metadata records go straight
+to the file.  Times are integer nanoseconds.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from collections import defaultdict
+from typing import IO, Any, DefaultDict, Dict, List, Mapping, Optional, Tuple
+
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, MessageIndex,
+                          Metadata, MetadataIndex, Schema, Statistics, SummaryOffset)
+
+from servo_sim.errors import BagError
+
+__all__ = ['COMPRESSIONS', 'MAGIC', 'McapFileWriter']
+
+MAGIC = b'\x89MCAP0\r\n'
+"""The MCAP magic at both ends of a file."""
+COMPRESSIONS = ('zstd', 'lz4', '')
+"""Chunk compressions (``''`` = none), as named in Chunk records."""
+
+# opcode, record length, channel id, sequence, log time, publish time (then the data)
+_MESSAGE = struct.Struct('<BQHIQQ')
+_MESSAGE_FIELDS = _MESSAGE.size - 9
+_FOOTER_PREFIX = struct.Struct('<BQQQ')
+
+
+def _compressor(compression: str) -> Any:
+    """The ``bytes -> bytes`` compressor of a chunk compression name."""
+    if compression == 'zstd':
+        import zstandard
+        return zstandard.compress
+    if compression == 'lz4':
+        import lz4.frame
+        return lz4.frame.compress
+    if compression == '':
+        return None
+    raise BagError(f'chunk compression {compression!r} is not one of zstd, lz4 or none')
+
+
+class McapFileWriter:
+    """Write one MCAP file to ``stream`` (binary, positioned at 0); see the module docstring.
+
+    ``chunk_size`` [bytes] and ``chunk_messages`` bound the open chunk; ``compression`` is
+    ``'zstd'``, ``'lz4'`` or ``''``.  Call :meth:`start` first and :meth:`finish` last
+    (idempotent; it does not close ``stream``).
+    """
+
+    def __init__(self, stream: IO[bytes], *, chunk_size: int = 1024 * 1024,
+                 chunk_messages: Optional[int] = None, compression: str = 'zstd') -> None:
+        self._stream = stream
+        self._compress = _compressor(compression)
+        self._compression = compression
+        self._chunk_size = chunk_size
+        self._chunk_messages = chunk_messages or 2 ** 63
+        self._pos = 0                      # bytes written to stream
+        self._records = RecordBuilder()    # records on their way to the file
+        # the open chunk
+        self._parts: List[bytes] = []
+        self._size = 0
+        self._num = 0
+        self._chunk_start = 0
+        self._chunk_end = 0
+        self._index: Dict[int, List[Tuple[int, int]]] = {}
+        # summary
+        self._schemas: Dict[int, Schema] = {}
+        self._channels: Dict[int, Channel] = {}
+        self._chunk_indexes: List[ChunkIndex] = []
+        self._metadata_indexes: List[MetadataIndex] = []
+        self._counts: DefaultDict[int, int] = defaultdict(int)
+        self.message_count = 0
+        """Messages added so far."""
+        self.message_start_time = 0
+        """Earliest log time added [ns] (0 before the first message)."""
+        self.message_end_time = 0
+        """Latest log time added [ns]."""
+        self._chunk_count = 0
+        self._metadata_count = 0
+        self._finished = False
+
+    # -- records -----------------------------------------------------------------------------
+
+    def _write(self, data: bytes) -> None:
+        self._stream.write(data)
+        self._pos += len(data)
+
+    def _flush_records(self) -> None:
+        self._write(self._records.end())
+
+    def _chunk_record(self, record: Any) -> None:
+        """Serialize a Schema/Channel record into the open chunk."""
+        builder = RecordBuilder()
+        record.write(builder)
+        data = builder.end()
+        self._parts.append(data)
+        self._size += len(data)
+        self._maybe_finalize()
+
+    def start(self, profile: str = '', library: str = '') -> None:
+        """Write the magic and the Header record."""
+        self._write(MAGIC)
+        Header(profile, library).write(self._records)
+        self._flush_records()
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """Add a Schema record; returns its id (1, 2, ...)."""
+        schema = Schema(id=len(self._schemas) + 1, data=data, encoding=encoding, name=name)
+        self._schemas[schema.id] = schema
+        self._chunk_record(schema)
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: Mapping[str, str]) -> int:
+        """Add a Channel record; returns its id (1, 2, ...)."""
+        channel = Channel(id=len(self._channels) + 1, topic=topic,
+                          message_encoding=message_encoding, schema_id=schema_id,
+                          metadata=dict(metadata))
+        self._channels[channel.id] = channel
+        self._chunk_record(channel)
+        return channel.id
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        """Append a Message record (times [ns], u64) to the open chunk."""
+        offset = self._size
+        size = len(data)
+        parts = self._parts
+        parts.append(_MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + size, channel_id,
+                                   sequence, log_time, publish_time))
+        parts.append(data)
+        self._size = offset + _MESSAGE.size + size
+        records = self._index.get(channel_id)
+        if records is None:
+            records = self._index[channel_id] = []
+        records.append((log_time, offset))
+        if self._num == 0:
+            self._chunk_start = self._chunk_end = log_time
+        elif log_time < self._chunk_start:
+            self._chunk_start = log_time
+        elif log_time > self._chunk_end:
+            self._chunk_end = log_time
+        self._num += 1
+        if self.message_count == 0 or log_time < self.message_start_time:
+            self.message_start_time = log_time
+        if log_time > self.message_end_time:
+            self.message_end_time = log_time
+        self.message_count += 1
+        self._counts[channel_id] += 1
+        if self._size > self._chunk_size or self._num >= self._chunk_messages:
+            self.flush()
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Write a Metadata record (and its index entry) to the file now."""
+        self._flush_records()
+        offset = self._pos
+        self._metadata_count += 1
+        Metadata(name=name, metadata=dict(data)).write(self._records)
+        self._metadata_indexes.append(
+            MetadataIndex(offset=offset, length=self._records.count, name=name))
+        self._flush_records()
+
+    def _maybe_finalize(self) -> None:
+        if self._size > self._chunk_size:
+            self._finalize_chunk()
+
+    def _finalize_chunk(self) -> None:
+        """Write the open chunk and its MessageIndex records (if it holds messages)."""
+        if self._num == 0:
+            return
+        self._chunk_count += 1
+        data = b''.join(self._parts)
+        packed = data if self._compress is None else self._compress(data)
+        chunk = Chunk(compression=self._compression, data=packed,
+                      message_start_time=self._chunk_start, message_end_time=self._chunk_end,
+                      uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data))
+        self._flush_records()
+        chunk_start = self._pos
+        chunk.write(self._records)
+        index = ChunkIndex(message_start_time=chunk.message_start_time,
+                           message_end_time=chunk.message_end_time,
+                           chunk_start_offset=chunk_start, chunk_length=self._records.count,
+                           message_index_offsets={}, message_index_length=0,
+                           compression=self._compression, compressed_size=len(packed),
+                           uncompressed_size=len(data))
+        self._flush_records()
+        index_start = self._pos
+        for channel_id, records in self._index.items():
+            index.message_index_offsets[channel_id] = index_start + self._records.count
+            MessageIndex(channel_id=channel_id, records=records).write(self._records)
+        index.message_index_length = self._records.count
+        self._flush_records()
+        self._chunk_indexes.append(index)
+        self._parts = []
+        self._size = 0
+        self._num = 0
+        self._chunk_start = self._chunk_end = 0
+        self._index = {}
+
+    def flush(self) -> None:
+        """Write the open chunk (if it holds messages) and flush the stream to the OS."""
+        self._finalize_chunk()
+        self._flush_records()
+        self._stream.flush()
+
+    # -- end -----------------------------------------------------------------------------
+
+    def finish(self) -> None:
+        """Write the last chunk, DataEnd, the summary section and the footer (idempotent)."""
+        if self._finished:
+            return
+        self._finished = True
+        self._finalize_chunk()
+        DataEnd(0).write(self._records)
+        self._flush_records()
+        summary_start = self._pos
+        summary = RecordBuilder()
+        offsets: List[SummaryOffset] = []
+
+        def group(opcode: Opcode, records: Any) -> None:
+            begin = summary.count
+            for record in records:
+                record.write(summary)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + begin,
+                                         group_length=summary.count - begin))
+
+        statistics = Statistics(
+            message_count=self.message_count, schema_count=len(self._schemas),
+            channel_count=len(self._channels), attachment_count=0,
+            metadata_count=self._metadata_count, chunk_count=self._chunk_count,
+            message_start_time=self.message_start_time,
+            message_end_time=self.message_end_time,
+            channel_message_counts=dict(self._counts))
+        group(Opcode.SCHEMA, self._schemas.values())
+        group(Opcode.CHANNEL, self._channels.values())
+        group(Opcode.STATISTICS, (statistics,))
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.ATTACHMENT_INDEX, ())
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        offset_start = summary_start + summary.count
+        for offset in offsets:
+            offset.write(summary)
+        data = summary.end()
+        start = summary_start if data else 0
+        crc = zlib.crc32(_FOOTER_PREFIX.pack(Opcode.FOOTER, 20, start, offset_start),
+                         zlib.crc32(data))
+        self._write(data)
+        Footer(summary_start=start, summary_offset_start=offset_start,
+               summary_crc=crc).write(self._records)
+        self._flush_records()
+        self._write(MAGIC)

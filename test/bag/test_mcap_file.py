@@ -1,0 +1,147 @@
+"""McapFileWriter writes the same bytes as the mcap library's Writer for the same calls."""
+
+import io
+import random
+
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, IndexType, Writer
+
+from servo_sim.bag.mcap_file import McapFileWriter
+from servo_sim.errors import BagError
+
+_LIBRARY_COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
+                        '': CompressionType.NONE}
+
+
+class _Sink(io.BytesIO):
+    """BytesIO that notes when the library writer emitted records."""
+
+    dirty = False
+
+    def write(self, data):
+        self.dirty = True
+        return super().write(data)
+
+
+def _calls(seed: int, messages: int):
+    """A reproducible call sequence: schemas, channels, metadata and messages mixed."""
+    rng = random.Random(seed)
+    calls = [('schema', 'sensor_msgs/msg/JointState', 'ros2msg', b'float64[] position\n'),
+             ('schema', 'rosgraph_msgs/msg/Clock', 'ros2msg', b'builtin_interfaces/Time c\n'),
+             ('channel', '/clock', 'cdr', 2, {'offered_qos_profiles': '- depth: 1'}),
+             ('channel', '/joint_states', 'cdr', 1, {}),
+             ('metadata', 'servo_sim', {'preset': 'linear', 'config': 'x' * 300})]
+    for k in range(messages):
+        if k == messages // 2:
+            calls.append(('channel', '/late', 'cdr', 1, {'a': 'b'}))
+            calls.append(('metadata', 'middle', {'k': str(k)}))
+        channel = rng.choice((1, 2, 3)) if k > messages // 2 else rng.choice((1, 2))
+        stamp = 1_000_000 * k + rng.choice((0, 0, 0, -2_000_000, 500))  # some out of order
+        data = bytes(rng.getrandbits(8) for _ in range(rng.choice((12, 24, 60, 400))))
+        calls.append(('message', channel, max(stamp, 0), data, max(stamp, 0) + 7, k))
+    return calls
+
+
+def _ours(calls, *, compression, chunk_size, chunk_messages):
+    out = io.BytesIO()
+    writer = McapFileWriter(out, chunk_size=chunk_size, chunk_messages=chunk_messages,
+                            compression=compression)
+    writer.start(profile='ros2', library='test')
+    _replay(writer, calls, lambda: None, lambda: None)
+    writer.finish()
+    writer.finish()  # idempotent
+    return out.getvalue()
+
+
+def _library(calls, *, compression, chunk_size, chunk_messages):
+    """The library writer, flushed every ``chunk_messages`` messages of an open chunk."""
+    out = _Sink()
+    writer = Writer(out, chunk_size=chunk_size, compression=_LIBRARY_COMPRESSION[compression],
+                    index_types=IndexType.ALL, repeat_channels=True, repeat_schemas=True,
+                    use_chunking=True, use_statistics=True, use_summary_offsets=True,
+                    enable_crcs=True)
+    writer.start(profile='ros2', library='test')
+    out.dirty = False
+    pending = [0]
+
+    def after_message():
+        pending[0] += 1
+        if out.dirty:  # the library wrote a full chunk by size
+            pending[0] = 0
+        elif chunk_messages and pending[0] >= chunk_messages:
+            writer.flush()
+            pending[0] = 0
+        out.dirty = False
+
+    def after_other():
+        out.dirty = False  # a metadata record written, or a chunk closed by a channel
+
+    _replay(writer, calls, after_message, after_other)
+    writer.finish()
+    return out.getvalue()
+
+
+def _replay(writer, calls, after_message, after_other):
+    for call in calls:
+        kind, args = call[0], call[1:]
+        if kind == 'schema':
+            writer.register_schema(*args)
+            after_other()
+        elif kind == 'channel':
+            writer.register_channel(*args)
+            after_other()
+        elif kind == 'metadata':
+            writer.add_metadata(*args)
+            after_other()
+        else:
+            channel, log_time, data, publish_time, sequence = args
+            writer.add_message(channel, log_time, data, publish_time, sequence)
+            after_message()
+
+
+@pytest.mark.parametrize('compression', ['zstd', 'lz4', ''])
+@pytest.mark.parametrize('chunk_size, chunk_messages', [
+    (64 * 1024, 100),     # BagWriter's defaults: the message count closes chunks
+    (2048, 100),          # the size closes most chunks
+    (1024 * 1024, None),  # one chunk
+    (1, None),            # every record closes its chunk
+])
+def test_bytes_equal_the_library_writer(compression, chunk_size, chunk_messages):
+    calls = _calls(seed=7, messages=1500)
+    ours = _ours(calls, compression=compression, chunk_size=chunk_size,
+                 chunk_messages=chunk_messages)
+    theirs = _library(calls, compression=compression, chunk_size=chunk_size,
+                      chunk_messages=chunk_messages)
+    assert len(ours) == len(theirs)
+    assert ours == theirs
+
+
+@pytest.mark.parametrize('messages', [0, 1])
+def test_empty_and_single_message_files_equal_the_library(messages):
+    calls = _calls(seed=3, messages=messages)
+    kwargs = dict(compression='zstd', chunk_size=64 * 1024, chunk_messages=100)
+    assert _ours(calls, **kwargs) == _library(calls, **kwargs)
+
+
+def test_library_reader_reads_every_message_back_with_crcs_checked():
+    calls = _calls(seed=11, messages=700)
+    data = _ours(calls, compression='zstd', chunk_size=4096, chunk_messages=50)
+    sent = [(c[1], c[2], c[3], c[4], c[5]) for c in calls if c[0] == 'message']
+    reader = make_reader(io.BytesIO(data), validate_crcs=True)
+    got = [(ch.id, m.log_time, m.data, m.publish_time, m.sequence)
+           for _, ch, m in reader.iter_messages(log_time_order=False)]
+    assert got == sent
+    summary = reader.get_summary()
+    assert summary.statistics.message_count == len(sent)
+    assert summary.statistics.chunk_count == len(summary.chunk_indexes)
+    assert summary.statistics.message_start_time == min(s[1] for s in sent)
+    assert summary.statistics.message_end_time == max(s[1] for s in sent)
+    # every chunk but the last one holds 50 messages or more than 4096 bytes
+    sizes = [i.uncompressed_size for i in summary.chunk_indexes]
+    assert all(size <= 4096 + 431 for size in sizes)
+
+
+def test_unknown_compression_is_refused():
+    with pytest.raises(BagError, match='brotli'):
+        McapFileWriter(io.BytesIO(), compression='brotli')
