@@ -9,7 +9,8 @@ path is plant -> encoder -> p_controller -> lead_compensator -> friction_compens
 friction_compensator and the recorder/monitor are fan-out.
 
 The floor ring reproduces exactly that: the same nodes and topics (in a namespace of its own),
-the same QoS (LOOP_QOS, the recorder's RECORD_QOS), raw subscriptions, the same executor
+the same QoS (LOOP_QOS, the recorder's RECORD_QOS), raw subscriptions, the same publish path
+(:func:`~servo_sim.nodes.runtime.raw_publish`), the same executor
 (:func:`servo_sim.nodes.runtime.make_executor` driven by
 :class:`~servo_sim.nodes.runtime.Spinner`) and pre-encoded JointState/Clock bytes of the
 sizes the real nodes publish.  A node publishes when it has one message of each input (one
@@ -146,7 +147,7 @@ def make_ring_node(role: str, *, ticks: int, namespace: str, topo: Topology | No
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
 
-    from servo_sim.nodes.runtime import LOOP_QOS, RECORD_QOS
+    from servo_sim.nodes.runtime import LOOP_QOS, raw_publish, RECORD_QOS
     topo = loop_topology() if topo is None else topo
     inputs, outputs = topo[role]
     data = payloads()
@@ -161,9 +162,9 @@ def make_ring_node(role: str, *, ticks: int, namespace: str, topo: Topology | No
             self.started = False
             self._got = 0
             self._needed = len(inputs)
-            self._out = [(self.create_publisher(Clock if t == '/clock' else JointState,
-                                                _topic(t, namespace), LOOP_QOS), data[t])
-                         for t in outputs]
+            self._out = [(raw_publish(self.create_publisher(
+                Clock if t == '/clock' else JointState, _topic(t, namespace), LOOP_QOS)), data[t])
+                for t in outputs]
             qos = RECORD_QOS if role == RECORDER else LOOP_QOS
             callback = self._on_plant if role == PLANT else self._on_input
             self._subs = [self.create_subscription(
@@ -174,8 +175,8 @@ def make_ring_node(role: str, *, ticks: int, namespace: str, topo: Topology | No
                 self._srv = self.create_service(Trigger, '~/start', self._on_start)
 
         def _publish(self) -> None:
-            for pub, payload in self._out:
-                pub.publish(payload)
+            for publish, payload in self._out:
+                publish(payload)
 
         def _on_start(self, request: Any, response: Any) -> Any:
             response.success = not self.started

@@ -17,7 +17,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from servo_sim.core.cdr import CdrError, JointStateData, decode_joint_state, encode_joint_state
-from servo_sim.nodes.runtime import LOOP_QOS, SchemaParameters, reject
+from servo_sim.nodes.runtime import LOOP_QOS, raw_publish, SchemaParameters, reject
 
 
 class TickInputs:
@@ -68,6 +68,7 @@ class BlockNode(Node):
         lockstep = self.params.values['mode'] == 'lockstep'
         self.ticks = TickInputs(self.inputs, lockstep=lockstep, trigger=self.inputs[0])
         self.publisher = self.create_publisher(JointState, self.output, LOOP_QOS)
+        self._publish = raw_publish(self.publisher)
         self.subscriptions_ = [
             self.create_subscription(JointState, topic, partial(self._on_message, topic),
                                      LOOP_QOS, raw=True)
@@ -87,7 +88,7 @@ class BlockNode(Node):
         except (CdrError, IndexError) as err:
             reject(self, topic, err)
             return
-        self.publisher.publish(out)
+        self._publish(out)
 
     def compute(self, stamp_ns: int, *inputs: JointStateData) -> bytes:
         """Return the serialized output message of the tick stamped ``stamp_ns`` [ns]."""

@@ -26,7 +26,8 @@ from std_srvs.srv import Trigger
 
 from servo_sim.core.cdr import CdrError, decode_joint_state, encode_clock, encode_joint_state
 from servo_sim.core.plant import Plant
-from servo_sim.nodes.runtime import LATEST_QOS, LOOP_QOS, SchemaParameters, main_for, reject
+from servo_sim.nodes.runtime import (LATEST_QOS, LOOP_QOS, main_for, raw_publish,
+                                     SchemaParameters, reject)
 from servo_sim.params import PLANT, seconds_to_ns, tick_ns
 
 _HOUSEKEEPING_S = 0.05
@@ -70,6 +71,12 @@ class PlantNode(Node):
         self.state_pub = self.create_publisher(JointState, 'joint_states', LOOP_QOS)
         self.motor_pub = self.create_publisher(JointState, 'motor_state', LOOP_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', LATEST_QOS)
+        # lockstep publishes from executor callbacks: the raw path; the real-time thread
+        # keeps rclpy's checked publish (it may still run while the node is destroyed)
+        fast = raw_publish if self.lockstep else (lambda pub: pub.publish)
+        self._clock_publish = fast(self.clock_pub) if self.clock_pub is not None else None
+        self._state_publish = fast(self.state_pub)
+        self._motor_publish = fast(self.motor_pub)
         self.command_sub = self.create_subscription(
             JointState, 'drive_command', self._on_command, LOOP_QOS, raw=True)
         self.disturbance_sub = self.create_subscription(
@@ -83,13 +90,14 @@ class PlantNode(Node):
 
     # -- publishing ----------------------------------------------------------------------
     def _publish_state(self) -> None:
+        """Publish tick k: ``/clock`` (lockstep), ``joint_states``, ``motor_state``."""
         stamp = self.k * self.ts_ns
         p = self.plant
-        if self.clock_pub is not None:
-            self.clock_pub.publish(encode_clock(stamp))
-        self.state_pub.publish(encode_joint_state(
+        if self._clock_publish is not None:
+            self._clock_publish(encode_clock(stamp))
+        self._state_publish(encode_joint_state(
             stamp_ns=stamp, names=self.names, position=(p.theta_s,), velocity=(p.omega_s,)))
-        self.motor_pub.publish(encode_joint_state(
+        self._motor_publish(encode_joint_state(
             stamp_ns=stamp, names=self.names, position=(p.theta_m,), velocity=(p.omega_m,),
             effort=(p.i,)))
 

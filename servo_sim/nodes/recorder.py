@@ -93,6 +93,7 @@ class RecorderNode(Node):
                                 custom_data=info, metadata={'servo_sim': info},
                                 overwrite=True)
         self.stop_after = values['stop_after_ticks']
+        self._stop_at = self.stop_after or 2 ** 63  # 0 = record until stopped
         self.last_stamp = 0
         self.changes: list[dict[str, Any]] = []
         self._loop_counts: dict[int, int] = {}
@@ -146,12 +147,14 @@ class RecorderNode(Node):
     def _on_loop(self, channel: int, data: bytes) -> None:
         if self.writer.finished:
             return  # closed: callbacks already queued in the executor still arrive
-        stamp = stamp_of(data)
+        sec, nsec = _STAMP.unpack_from(data, 4)
+        stamp = sec * 1_000_000_000 + nsec
         if stamp > self.last_stamp:
             self.last_stamp = stamp
         self.writer.write(channel, data, stamp)
-        count = self._loop_counts[channel] = self._loop_counts[channel] + 1
-        if self.stop_after and count >= self.stop_after and self.complete():
+        counts = self._loop_counts
+        count = counts[channel] = counts[channel] + 1
+        if count >= self._stop_at and self.complete():
             self.get_logger().info(f'recorded {self.stop_after} ticks on every loop topic')
             self.close()
             self.on_complete()

@@ -136,6 +136,20 @@ def reject(node: Node, topic: str, err: Exception) -> None:
     node.get_logger().error(f'ignored a message on {topic}: {why}', throttle_duration_sec=1.0)
 
 
+def raw_publish(publisher: Any) -> Callable[[bytes], None]:
+    """``publish(data: bytes)`` of ``publisher`` without rclpy's per-call wrapper.
+
+    ``Publisher.publish`` takes the handle's lock and checks the message type on every call
+    (~3 us of the ~4.5 us a raw publish costs here); the loop nodes publish serialized bytes
+    from the executor thread only, before their node is destroyed, so they call the
+    underlying ``publish_raw`` directly.  Falls back to ``publisher.publish`` when this rclpy
+    has no such attribute.  Not for other threads (the real-time loop keeps ``publish``).
+    """
+    inner = getattr(publisher, '_Publisher__publisher', None)
+    fast = getattr(inner, 'publish_raw', None)
+    return fast if callable(fast) else publisher.publish
+
+
 def make_executor() -> Any:
     """The executor every servo_sim process uses."""
     from rclpy.experimental import EventsExecutor
