@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import struct
+from struct import error as StructError
 import time
 from collections.abc import Callable
 from functools import partial
@@ -32,7 +33,8 @@ from servo_sim.bag.qos import LOOP_QOS as BAG_LOOP_QOS
 from servo_sim.bag.qos import QosProfile
 from servo_sim.bag.writer import BagWriter
 from servo_sim.errors import BagError
-from servo_sim.nodes.runtime import LATEST_QOS, RECORD_QOS, SchemaParameters, main_for
+from servo_sim.nodes.runtime import (LATEST_QOS, main_for, RECORD_QOS, reject,
+                                     SchemaParameters)
 from servo_sim.params import RECORDER
 
 #: Loop topics (relative names; /clock absolute) and their types: one message per tick each.
@@ -147,11 +149,15 @@ class RecorderNode(Node):
     def _on_loop(self, channel: int, data: bytes) -> None:
         if self.writer.finished:
             return  # closed: callbacks already queued in the executor still arrive
-        sec, nsec = _STAMP.unpack_from(data, 4)
-        stamp = sec * 1_000_000_000 + nsec
+        try:
+            sec, nsec = _STAMP.unpack_from(data, 4)
+            stamp = sec * 1_000_000_000 + nsec
+            self.writer.write(channel, data, stamp)
+        except (StructError, BagError) as err:
+            self._reject(channel, err)
+            return
         if stamp > self.last_stamp:
             self.last_stamp = stamp
-        self.writer.write(channel, data, stamp)
         counts = self._loop_counts
         count = counts[channel] = counts[channel] + 1
         if count >= self._stop_at and self.complete():
@@ -162,7 +168,16 @@ class RecorderNode(Node):
     def _on_stamped(self, channel: int, data: bytes) -> None:
         if self.writer.finished:
             return
-        self.writer.write(channel, data, stamp_of(data))
+        try:
+            self.writer.write(channel, data, stamp_of(data))
+        except (StructError, BagError) as err:
+            self._reject(channel, err)
+
+    def _reject(self, channel: int, err: Exception) -> None:
+        """A message without a usable stamp (truncated, negative time): log it, drop it."""
+        topic = self._subs_by_channel[channel].topic_name
+        why = 'too short for a header stamp' if isinstance(err, StructError) else str(err)
+        reject(self, topic, ValueError(why))
 
     def _on_parameter_event(self, channel: int, data: bytes) -> None:
         if self.writer.finished:

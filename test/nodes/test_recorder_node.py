@@ -357,3 +357,37 @@ def test_parameter_changes_are_recorded_with_their_tick(ros_env, tmp_path):
     assert log_time == kp[0]['stamp_ns']
     value = next(p.value for p in event.changed_parameters if p.name == 'kp')
     assert value.double_value == 20.0
+
+
+def test_message_without_a_usable_stamp_is_dropped_and_recording_goes_on(ros_env, tmp_path):
+    """Truncated or negative-time loop messages are logged and dropped (the callbacks are
+    called directly; no DDS needed); the good ones around them are in the bag."""
+    import rclpy
+
+    from servo_sim.core.cdr import encode_joint_state
+    from servo_sim.nodes.recorder import RecorderNode
+
+    out = tmp_path / 'bag'
+    rclpy.init(args=['--ros-args', '-p', f'output:={out}'])
+    node = None
+    try:
+        node = RecorderNode(on_complete=lambda: None)
+        channel = next(c for c, sub in node._subs_by_channel.items()
+                       if sub.topic_name == '/joint_states')
+        good = [encode_joint_state(stamp_ns=k * TS_NS, names=('joint1',), position=(0.1 * k,))
+                for k in range(3)]
+        negative = encode_joint_state(stamp_ns=-5 * TS_NS, names=('joint1',), position=(1.0,))
+        for data in (good[0], b'\x00\x01\x00', good[1], negative, good[2]):
+            node._on_loop(channel, data)
+        diag = next(c for c, sub in node._subs_by_channel.items()
+                    if sub.topic_name == '/diagnostics')
+        node._on_stamped(diag, b'\x00\x01')
+        node.close()
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    with BagReader(out) as reader:
+        got = [(m.log_time_ns, m.data) for m in reader.messages() if m.topic == '/joint_states']
+        assert reader.topics['/diagnostics'].message_count == 0
+    assert got == [(k * TS_NS, good[k]) for k in range(3)]
