@@ -803,6 +803,37 @@ def bagwriter_rate(messages: list[tuple[int, bytes, int]], compression: str = 'z
         shutil.rmtree(workdir, ignore_errors=True)
 
 
+def library_writer_rate(messages: list[tuple[int, bytes, int]]) -> float:
+    """Messages per second of the mcap library's ``Writer`` configured as BagWriter's
+    McapFileWriter (same bytes: zstd, 64 KiB chunks, flushed every 100 messages), written
+    to a file and fsynced at the end like BagWriter.finish (file creation excluded)."""
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    from servo_sim.bag.writer import DEFAULT_CHUNK_MESSAGES, DEFAULT_CHUNK_SIZE
+    from servo_sim.nodes.recorder import LOOP_TOPICS
+    with tempfile.TemporaryFile() as out:
+        writer = Writer(out, chunk_size=DEFAULT_CHUNK_SIZE, compression=CompressionType.ZSTD,
+                        index_types=IndexType.ALL)
+        writer.start(profile='ros2', library='bench')
+        schema = writer.register_schema('sensor_msgs/msg/JointState', 'ros2msg', b'')
+        channels = [writer.register_channel(name, 'cdr', schema, {})
+                    for name, _, _ in LOOP_TOPICS]
+        counts = [0] * len(channels)
+        start = time.perf_counter()
+        pending = 0
+        for index, data, stamp in messages:
+            counts[index] += 1
+            writer.add_message(channels[index], stamp, data, stamp, counts[index])
+            pending += 1
+            if pending >= DEFAULT_CHUNK_MESSAGES:
+                writer.flush()
+                pending = 0
+        writer.finish()
+        out.flush()
+        os.fsync(out.fileno())
+        return len(messages) / (time.perf_counter() - start)
+
+
 def bench_recorder(report: Report, settings: Settings, trace: engine.Trace,
                    rates: Mapping[str, float]) -> None:
     """Section 4: BagWriter.write messages/s vs the graph's own message rate."""
@@ -824,6 +855,11 @@ def bench_recorder(report: Report, settings: Settings, trace: engine.Trace,
     report.note(f'{len(messages)} messages ({settings.recorder_ticks} ticks x '
                 f'{topics} topics), best of {settings.repeat}; per message '
                 f'{1e6 / best:.1f} us')
+    library = _best([library_writer_rate(messages) for _ in range(settings.repeat)])
+    out.update(library_writer_msgs_per_s=library)
+    report.row('MCAP writing: McapFileWriter (in BagWriter)', f'{_num(best)} msg/s',
+               f'mcap library Writer {_num(library)} msg/s', f'{_num(best / library)} x',
+               'same bytes (test/bag/test_mcap_file.py), both to a file, fsync at the end')
     ours, theirs = codec_decode_us(messages)
     out.update(decode_us=ours, rclpy_deserialize_us=theirs)
     report.row('JointState decode (servo_sim.core.cdr)', f'{_num(ours)} us',
