@@ -53,6 +53,7 @@ class PlantNode(Node):
         self._start_requested = False
         self._requested_at = 0.0
         self.done = False
+        self._reported_done = False
         self.disturbance = 0.0
         self.latest_command = 0.0
         self.deadline_misses = 0
@@ -185,12 +186,17 @@ class PlantNode(Node):
             self._finish()
 
     def _finish(self) -> None:
+        """Log and publish the final diagnostics once (executor thread)."""
         self.done = True
+        self._reported_done = True
         self.get_logger().info(f'finished {self.k} ticks ({self.k * self.ts_ns * 1e-9:g} s)')
         self._publish_diagnostics()
 
     def _housekeeping(self) -> None:
         now = time.monotonic()
+        if self.done and not self._reported_done:
+            self._finish()  # the real-time loop ended: its final figures, within 50 ms
+            return
         if not self.started:
             if self._start_requested:
                 self.request_start()

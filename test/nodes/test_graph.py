@@ -208,12 +208,57 @@ def test_realtime_mode_reports_deadlines_and_latency(ros_env, tmp_path):
     assert diags, 'no diagnostics recorded'
     values = {kv.key: kv.value for kv in diags[-1].status[0].values}
     assert values['mode'] == 'realtime'
+    # the plant reports once its loop has ended: the last figures cover the whole run
+    assert diags[-1].status[0].message == 'finished'
+    assert int(float(values['tick'])) == 2000
     assert int(float(values['deadline_misses'])) >= 0
     period = float(values['period_p50_us'])
     assert 500.0 < period < 2000.0  # 1 kHz: the median period is about 1000 us
     latency = float(values['latency_p50_us'])
     assert 0.0 < latency < 100_000.0
     assert counts['joint_states'] == 2001  # the plant published every tick; none lost
+
+
+def test_realtime_plant_reports_its_end_at_once(ros_env):
+    """The real-time loop ends in its own thread; the plant publishes its final diagnostics
+    within a housekeeping period (50 ms), not at the next 1 Hz report."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from servo_sim.nodes.plant import PlantNode
+    from servo_sim.nodes.runtime import LATEST_QOS, make_executor, Spinner
+
+    rclpy.init(args=['--ros-args', '-p', 'mode:=realtime', '-p', 'duration:=0.2'])
+    plant = PlantNode()
+    listener = rclpy.create_node('test_diagnostics')
+    finished_at = []
+    listener.create_subscription(
+        DiagnosticArray, 'diagnostics',
+        lambda msg: finished_at.append(time.monotonic())
+        if msg.status[0].message == 'finished' else None, LATEST_QOS)
+    executor = make_executor()
+    executor.add_node(plant)
+    executor.add_node(listener)
+    spinner = Spinner(executor, listener, 0.01)
+    try:
+        deadline = time.monotonic() + 30
+        while plant.diag_pub.get_subscription_count() < 1:
+            assert time.monotonic() < deadline, 'diagnostics never matched'
+            spinner.spin()
+        plant.start()
+        while not plant.done:
+            assert time.monotonic() < deadline, 'the real-time loop never ended'
+            spinner.spin()
+        done_at = time.monotonic()
+        while not finished_at:
+            assert time.monotonic() < deadline, 'no final diagnostics'
+            spinner.spin()
+        assert finished_at[0] - done_at < 0.3
+        assert plant.k == 200
+    finally:
+        plant.destroy_node()
+        listener.destroy_node()
+        rclpy.try_shutdown()
 
 
 def test_two_namespaced_graphs_side_by_side(ros_env, tmp_path):
