@@ -626,7 +626,7 @@ def rcl_timer(period_ns: int, duration_s: float, domains: Domains) -> dict[str, 
     """An rcl wall timer at 1/period on the servo_sim executor: callbacks vs periods."""
     import rclpy
 
-    from servo_sim.nodes.runtime import make_executor
+    from servo_sim.nodes.runtime import make_executor, Spinner
     with domains.fresh():
         rclpy.init(args=[])
         node = None
@@ -638,10 +638,11 @@ def rcl_timer(period_ns: int, duration_s: float, domains: Domains) -> dict[str, 
                 time.monotonic_ns()))
             executor = make_executor()
             executor.add_node(node)
+            spinner = Spinner(executor, node)
             start = time.monotonic_ns()
             end = start + int(duration_s * 1e9)
             while time.monotonic_ns() < end:
-                executor.spin_once(timeout_sec=0.1)
+                spinner.spin()
             elapsed = time.monotonic_ns() - start
             timer.cancel()
         finally:

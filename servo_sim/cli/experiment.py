@@ -164,7 +164,12 @@ def run_config(config: Config, *, name: str, out: Path, duration: float,
     if mode:
         for node in LOOP_NODES:
             run[node]['mode'] = mode
-    run[RECORDER].update(output=str(out), stop_after_ticks=duration_ticks(run) + 1,
+    # lockstep: the recorder closes itself once it holds every tick; real time (where a
+    # loaded node may skip ticks): the runner closes it once its output is quiet, which also
+    # keeps the plant's final diagnostics (published right after the last tick) in the bag
+    lockstep = run[PLANT]['mode'] == 'lockstep'
+    run[RECORDER].update(output=str(out),
+                         stop_after_ticks=duration_ticks(run) + 1 if lockstep else 0,
                          config_file=str(out / 'params.yaml'), preset=name)
     return run
 

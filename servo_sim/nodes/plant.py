@@ -53,7 +53,6 @@ class PlantNode(Node):
         self._start_requested = False
         self._requested_at = 0.0
         self.done = False
-        self._reported_done = False
         self.disturbance = 0.0
         self.latest_command = 0.0
         self.deadline_misses = 0
@@ -186,17 +185,14 @@ class PlantNode(Node):
             self._finish()
 
     def _finish(self) -> None:
-        """Log and publish the final diagnostics once (executor thread)."""
+        """Log and publish the final diagnostics, right after the last tick's state (so a
+        recorder that closes on the last loop message still gets them)."""
         self.done = True
-        self._reported_done = True
         self.get_logger().info(f'finished {self.k} ticks ({self.k * self.ts_ns * 1e-9:g} s)')
         self._publish_diagnostics()
 
     def _housekeeping(self) -> None:
         now = time.monotonic()
-        if self.done and not self._reported_done:
-            self._finish()  # the real-time loop ended: its final figures, within 50 ms
-            return
         if not self.started:
             if self._start_requested:
                 self.request_start()
@@ -242,7 +238,7 @@ class PlantNode(Node):
             self._publish_state()
             next_deadline += period
             if self.total_ticks and self.k >= self.total_ticks:
-                self.done = True
+                self._finish()  # from this thread: before the loop's last outputs arrive
                 break
 
     def statistics(self) -> dict[str, float]:
@@ -251,7 +247,8 @@ class PlantNode(Node):
                                  'deadline_misses': float(self.deadline_misses)}
         for name, data in (('period', self._period_ns), ('latency', self._latency_ns)):
             if data:
-                arr = np.fromiter(data, dtype=float) * 1e-3
+                # one C-level copy: the other thread may append meanwhile
+                arr = np.array(tuple(data), dtype=float) * 1e-3
                 out[f'{name}_p50_us'] = float(np.percentile(arr, 50))
                 out[f'{name}_p99_us'] = float(np.percentile(arr, 99))
                 out[f'{name}_max_us'] = float(arr.max())
