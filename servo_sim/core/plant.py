@@ -143,13 +143,6 @@ def dynamics(t: float, x: Any, u: Any, params: Mapping[str, Any]) -> np.ndarray:
     return np.array([di, domega, omega, dz])
 
 
-def _psi(x: float) -> float:
-    """(x - 1 + e^-x) / x^2, accurate for small x."""
-    if x < 1e-3:
-        return 0.5 - x / 6.0 + x * x / 24.0
-    return (x + math.expm1(-x)) / (x * x)
-
-
 def expm(m: np.ndarray) -> np.ndarray:
     """Matrix exponential by scaling and squaring of a Taylor series (pure numpy)."""
     norm = float(np.abs(m).sum(axis=1).max())
@@ -444,16 +437,21 @@ class Plant:
         """Solve d2*wm + friction(wm) = p2 for the midpoint speed wm; return (wm, z1)."""
         model = self._model
         if model == _LUGRE:
-            lam0, lam1 = self._lam0, self._lam1
+            lam0, lam1, a0, a1, wsk = self._lam0, self._lam1, self._a0, self._a1, self._wsk
+            exp, expm1 = math.exp, math.expm1
             wa = w0
             for _ in range(2):  # relaxation rate frozen at w0, then at the midpoint
-                g = self._a0 + self._a1 * math.exp(-abs(wa) / self._wsk)
-                x = (lam0 * abs(wa) / g if g > 0.0 else 0.0) * h
-                e = math.exp(-x)
-                phi = -math.expm1(-x) / x if x > 1e-12 else 1.0 - 0.5 * x
+                speed = abs(wa)
+                g = a0 + a1 * exp(-speed / wsk)
+                x = (lam0 * speed / g if g > 0.0 else 0.0) * h
+                e = exp(-x)
+                m1 = expm1(-x) if x > 1e-12 else 0.0
+                phi = -m1 / x if x > 1e-12 else 1.0 - 0.5 * x
+                # psi(x) = (x - 1 + e^-x) / x^2, by its series for small x
+                psi = 0.5 - x / 6.0 + x * x / 24.0 if x < 1e-3 else (x + m1) / (x * x)
                 # exact z for frozen rate: z_avg = h*psi*wm + z0*phi, z1 = h*phi*wm + z0*e
                 wa = ((p2 - lam0 * z0 * phi - lam1 * z0 * (e - 1.0) / h)
-                      / (d2 + lam0 * h * _psi(x) + lam1 * phi))
+                      / (d2 + lam0 * h * psi + lam1 * phi))
             return wa, h * phi * wa + z0 * e
         if model == _COULOMB:
             a0 = self._a0
