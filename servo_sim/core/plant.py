@@ -405,16 +405,39 @@ class Plant:
 
     def _midpoint(self, x: tuple[float, float, float, float], u: float, m_r: float, h: float,
                   limited: bool) -> tuple[float, float, float, float]:
+        """One implicit-midpoint LuGre step of ``h`` [s] from ``x`` (exact bristle relaxation
+        at a frozen rate); the armature current is held at the limit when ``limited``."""
         i0, w0, th0, z0 = x
         r, l_a, km, ke = self._r, self._l, self._km, self._ke
         jh = 2.0 * self._j / h
         if limited:
-            wm, z1 = self._mechanical(jh + self._c, jh * w0 - m_r + km * i0, w0, z0, h)
+            d2 = jh + self._c
+            p2 = jh * w0 - m_r + km * i0
+        else:
+            d1 = 2.0 * l_a / h + r
+            p1 = u + 2.0 * l_a / h * i0
+            d2 = jh + self._c + km * ke / d1
+            p2 = jh * w0 - m_r + km * p1 / d1
+        # solve d2*wm + friction(wm) = p2 for the midpoint speed wm
+        lam0, lam1, a0, a1, wsk = self._lam0, self._lam1, self._a0, self._a1, self._wsk
+        exp, expm1 = math.exp, math.expm1
+        wa = w0
+        for _ in range(2):  # relaxation rate frozen at w0, then at the midpoint
+            speed = abs(wa)
+            g = a0 + a1 * exp(-speed / wsk)
+            y = (lam0 * speed / g if g > 0.0 else 0.0) * h
+            e = exp(-y)
+            m1 = expm1(-y) if y > 1e-12 else 0.0
+            phi = -m1 / y if y > 1e-12 else 1.0 - 0.5 * y
+            # psi(y) = (y - 1 + e^-y) / y^2, by its series for small y
+            psi = 0.5 - y / 6.0 + y * y / 24.0 if y < 1e-3 else (y + m1) / (y * y)
+            # exact z for frozen rate: z_avg = h*psi*wm + z0*phi, z1 = h*phi*wm + z0*e
+            wa = ((p2 - lam0 * z0 * phi - lam1 * z0 * (e - 1.0) / h)
+                  / (d2 + lam0 * h * psi + lam1 * phi))
+        wm = wa
+        z1 = h * phi * wm + z0 * e
+        if limited:
             return i0, 2.0 * wm - w0, th0 + h * wm, z1
-        d1 = 2.0 * l_a / h + r
-        p1 = u + 2.0 * l_a / h * i0
-        wm, z1 = self._mechanical(jh + self._c + km * ke / d1, jh * w0 - m_r + km * p1 / d1,
-                                  w0, z0, h)
         im = (p1 - ke * wm) / d1
         i1 = 2.0 * im - i0 if l_a > 0.0 else im
         return i1, 2.0 * wm - w0, th0 + h * wm, z1
@@ -431,35 +454,3 @@ class Plant:
         s = -free[1] / (a0 * slope)  # the Coulomb fraction that stops the rotor at the step end
         s = 1.0 if s > 1.0 else -1.0 if s < -1.0 else s
         return _apply(phi, gam, x, u, m_r + a0 * s)
-
-    def _mechanical(self, d2: float, p2: float, w0: float, z0: float,
-                    h: float) -> tuple[float, float]:
-        """Solve d2*wm + friction(wm) = p2 for the midpoint speed wm; return (wm, z1)."""
-        model = self._model
-        if model == _LUGRE:
-            lam0, lam1, a0, a1, wsk = self._lam0, self._lam1, self._a0, self._a1, self._wsk
-            exp, expm1 = math.exp, math.expm1
-            wa = w0
-            for _ in range(2):  # relaxation rate frozen at w0, then at the midpoint
-                speed = abs(wa)
-                g = a0 + a1 * exp(-speed / wsk)
-                x = (lam0 * speed / g if g > 0.0 else 0.0) * h
-                e = exp(-x)
-                m1 = expm1(-x) if x > 1e-12 else 0.0
-                phi = -m1 / x if x > 1e-12 else 1.0 - 0.5 * x
-                # psi(x) = (x - 1 + e^-x) / x^2, by its series for small x
-                psi = 0.5 - x / 6.0 + x * x / 24.0 if x < 1e-3 else (x + m1) / (x * x)
-                # exact z for frozen rate: z_avg = h*psi*wm + z0*phi, z1 = h*phi*wm + z0*e
-                wa = ((p2 - lam0 * z0 * phi - lam1 * z0 * (e - 1.0) / h)
-                      / (d2 + lam0 * h * psi + lam1 * phi))
-            return wa, h * phi * wa + z0 * e
-        if model == _COULOMB:
-            a0 = self._a0
-            w1_free = 2.0 * p2 / d2 - w0
-            slip = 2.0 * a0 / d2
-            if w1_free > slip:
-                return (p2 - a0) / d2, z0
-            if w1_free < -slip:
-                return (p2 + a0) / d2, z0
-            return 0.5 * w0, z0  # sticks: end-of-step speed 0
-        return p2 / d2, z0
