@@ -397,19 +397,14 @@ class Ring:
 
     def _start(self, monitor: Any) -> None:
         from std_srvs.srv import Trigger
+
+        from servo_sim.nodes.runtime import call_service, ServiceTimeout
         client = monitor.create_client(Trigger, f'{self.namespace}/ring_{PLANT}/start')
-        deadline = time.monotonic() + CONNECT_TIMEOUT_S
-        while not client.service_is_ready():
-            self._check()
-            if time.monotonic() > deadline:
-                raise RuntimeError('floor ring: start service did not appear')
-            self._spinner.spin()
-        future = client.call_async(Trigger.Request())
-        while not future.done():
-            self._check()
-            if time.monotonic() > deadline:
-                raise RuntimeError('floor ring: plant did not answer ~/start')
-            self._spinner.spin(future)
+        try:
+            call_service(client, Trigger.Request(), spin=self._spinner.spin,
+                         timeout=CONNECT_TIMEOUT_S, check=self._check)
+        except ServiceTimeout as err:
+            raise RuntimeError(f'floor ring: cannot start: {err}') from err
 
     def _stop(self) -> None:
         stop_processes(self.procs, STOP_TIMEOUT_S)

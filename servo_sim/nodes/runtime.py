@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
@@ -130,6 +131,10 @@ def _first_line(err: Exception, spec: Param) -> str:
     return f'parameter {spec.name!r}: {text}; expected {spec.allowed}'
 
 
+class ServiceTimeout(ServoSimError):
+    """A service did not appear, or did not answer, in time."""
+
+
 def reject(node: Node, topic: str, err: Exception) -> None:
     """Log (throttled) and drop a message a node cannot use; the node keeps running."""
     why = 'a value it needs is missing' if isinstance(err, IndexError) else str(err)
@@ -183,9 +188,28 @@ class Spinner:
             wake.add_done_callback(lambda _: self.poke())
         self.executor.spin_until_future_complete(self._wake, timeout_sec=self.slice_s)
 
-    def destroy(self) -> None:
-        """Remove the slice timer from the node."""
-        self._node.destroy_timer(self._timer)
+
+def call_service(client: Any, request: Any, *, spin: Callable[[Future | None], None],
+                 timeout: float, check: Callable[[], None] = lambda: None) -> Any:
+    """Wait for ``client``'s service, call it, wait for the answer; return the response.
+
+    ``spin(wake)`` runs the caller's executor for one slice (returning early once the future
+    ``wake`` is done, when given); ``check()`` runs before every slice (e.g. to fail when a
+    child process died).  ServiceTimeout after ``timeout`` [s] in all.
+    """
+    deadline = time.monotonic() + timeout
+    while not client.service_is_ready():
+        check()
+        if time.monotonic() > deadline:
+            raise ServiceTimeout(f'{client.srv_name} is not available')
+        spin(None)
+    future = client.call_async(request)
+    while not future.done():
+        check()
+        if time.monotonic() > deadline:
+            raise ServiceTimeout(f'{client.srv_name} did not answer')
+        spin(future)
+    return future.result()
 
 
 def spin(nodes: Iterable[Node], *, until: Callable[[], bool] | None = None,
@@ -194,20 +218,17 @@ def spin(nodes: Iterable[Node], *, until: Callable[[], bool] | None = None,
 
     Checks both between :class:`Spinner` slices (<= 0.1 s apart, also under full load).
     """
-    executor = executor or make_executor()
     nodes = list(nodes)
+    if not nodes:
+        return
+    executor = executor or make_executor()
     for node in nodes:
         executor.add_node(node)
-    context = nodes[0].context if nodes else None
-    spinner = Spinner(executor, nodes[0]) if nodes else None
+    spinner = Spinner(executor, nodes[0])
     try:
-        while (context is None or context.ok()) and not (until and until()):
-            if spinner is None:
-                return
+        while nodes[0].context.ok() and not (until and until()):
             spinner.spin()
     finally:
-        if spinner is not None and (context is None or context.ok()):
-            spinner.destroy()
         for node in nodes:
             executor.remove_node(node)
 
