@@ -84,24 +84,17 @@ def set_remote_parameter(node: Any, target: str, name: str, value: Any, *,
     """
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
+
+    from servo_sim.nodes.runtime import call_service, ServiceTimeout
     client = node.create_client(SetParameters, f'{target}/set_parameters')
+    request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
     try:
-        deadline = time.monotonic() + timeout
-        while not client.service_is_ready():
-            if time.monotonic() > deadline:
-                return f'{target}/set_parameters is not available'
-            spin(None)
-        request = SetParameters.Request(
-            parameters=[Parameter(name, value=value).to_parameter_msg()])
-        future = client.call_async(request)
-        while not future.done():
-            if time.monotonic() > deadline:
-                return f'{target} did not answer'
-            spin(future)
-        result = future.result().results[0]
-        return '' if result.successful else result.reason
+        result = call_service(client, request, spin=spin, timeout=timeout).results[0]
+    except ServiceTimeout as err:
+        return str(err)
     finally:
         node.destroy_client(client)
+    return '' if result.successful else result.reason
 
 
 @dataclass
@@ -186,7 +179,6 @@ class Runner:
         self.namespace = '/' + namespace.strip('/') if namespace.strip('/') else ''
         self.changes = sorted(changes, key=lambda c: c.tick)
         self.applied: list[tuple[int, ScheduledChange]] = []
-        self._executor: Any = None
         self._spinner: Any = None  # servo_sim.nodes.runtime.Spinner on the monitor node
         self._stop: Any = lambda: False
         self.out = out
@@ -240,9 +232,9 @@ class Runner:
                         stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                         preexec_fn=_pdeathsig)
             from servo_sim.nodes.runtime import make_executor, Spinner
-            self._executor = make_executor()
-            self._executor.add_node(node)
-            self._spinner = Spinner(self._executor, node, SLICE_S)
+            executor = make_executor()
+            executor.add_node(node)
+            self._spinner = Spinner(executor, node, SLICE_S)
             self._connect(node, self._check_children)
             self._start_plant(node)
             self._loop_start = time.monotonic()
@@ -313,10 +305,10 @@ class Runner:
             monitor = self._monitor_node(rclpy)
             nodes.append(monitor)
             from servo_sim.nodes.runtime import make_executor, Spinner
-            self._executor = make_executor()
+            executor = make_executor()
             for n in nodes:
-                self._executor.add_node(n)
-            self._spinner = Spinner(self._executor, monitor, SLICE_S)
+                executor.add_node(n)
+            self._spinner = Spinner(executor, monitor, SLICE_S)
             self._connect(monitor, lambda: None)
             self._loop_start = time.monotonic()
             plant.request_start()
@@ -397,19 +389,14 @@ class Runner:
 
     def _start_plant(self, node: Any) -> None:
         from std_srvs.srv import Trigger
+
+        from servo_sim.nodes.runtime import call_service, ServiceTimeout
         client = node.create_client(Trigger, f'{self.namespace}/{PLANT}/start')
-        deadline = time.monotonic() + CONNECT_TIMEOUT_S
-        while not client.service_is_ready():
-            self._check_children()
-            if time.monotonic() > deadline:
-                raise ExperimentError('plant ~/start service did not appear')
-            self._spin()
-        future = client.call_async(Trigger.Request())
-        while not future.done():
-            self._check_children()
-            if time.monotonic() > deadline:
-                raise ExperimentError('plant did not answer ~/start')
-            self._spin(wake=future)
+        try:
+            call_service(client, Trigger.Request(), spin=lambda wake: self._spin(wake=wake),
+                         timeout=CONNECT_TIMEOUT_S, check=self._check_children)
+        except ServiceTimeout as err:
+            raise ExperimentError(f'cannot start the plant: {err}') from err
 
     def _wait_done(self, node: Any, check: Any, done: Any, *, drained: Any,
                    close: Any) -> None:
