@@ -83,7 +83,8 @@ class McapFileWriter:
         self._channels: Dict[int, Channel] = {}
         self._chunk_indexes: List[ChunkIndex] = []
         self._metadata_indexes: List[MetadataIndex] = []
-        self._counts: DefaultDict[int, int] = defaultdict(int)
+        self.channel_message_counts: DefaultDict[int, int] = defaultdict(int)
+        """Messages added per channel id (in order of each channel's first message)."""
         self.message_count = 0
         """Messages added so far."""
         self.message_start_time = 0
@@ -161,7 +162,7 @@ class McapFileWriter:
         if log_time > self.message_end_time:
             self.message_end_time = log_time
         self.message_count += 1
-        self._counts[channel_id] += 1
+        self.channel_message_counts[channel_id] += 1
         if self._size > self._chunk_size or self._num >= self._chunk_messages:
             self.flush()
 
@@ -245,7 +246,7 @@ class McapFileWriter:
             metadata_count=self._metadata_count, chunk_count=self._chunk_count,
             message_start_time=self.message_start_time,
             message_end_time=self.message_end_time,
-            channel_message_counts=dict(self._counts))
+            channel_message_counts=dict(self.channel_message_counts))
         group(Opcode.SCHEMA, self._schemas.values())
         group(Opcode.CHANNEL, self._channels.values())
         group(Opcode.STATISTICS, (statistics,))

@@ -98,7 +98,6 @@ class BagWriter:
         self._schemas: Dict[str, int] = {}
         self._topic_ids: Dict[str, int] = {}
         self._topics: Dict[int, TopicInfo] = {}
-        self._counts: Dict[int, int] = {}
         self._info: Optional[Dict[str, Any]] = None
         try:
             self._mcap.start(profile='ros2', library=LIBRARY)
@@ -174,7 +173,6 @@ class BagWriter:
             raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
         self._topic_ids[name] = channel_id
         self._topics[channel_id] = TopicInfo(name, msgtype, 0, 'cdr', qos, type_hash)
-        self._counts[channel_id] = 0
         return channel_id
 
     def write(self, topic: Union[str, int], data: bytes, log_time_ns: int,
@@ -185,8 +183,7 @@ class BagWriter:
         ``publish_time_ns`` defaults to it.
         """
         channel_id = topic if topic.__class__ is int else self._topic_ids.get(topic)
-        count = self._counts.get(channel_id)
-        if count is None or self._info is not None:
+        if channel_id not in self._topics or self._info is not None:
             self._check_open()
             raise BagError(f'{self.mcap_path}: unknown topic {topic!r} (call add_topic first)')
         if log_time_ns.__class__ is not int or not 0 <= log_time_ns <= _U64_MAX:
@@ -197,13 +194,12 @@ class BagWriter:
         elif publish_time_ns.__class__ is not int or not 0 <= publish_time_ns <= _U64_MAX:
             raise BagError(f'{self.mcap_path}: publish time {publish_time_ns!r} must be an int '
                            f'in [0, 2**64) ns')
-        count += 1
+        # sequence = the message's 1-based number on its topic (u32, wrapping)
+        sequence = (self._mcap.channel_message_counts[channel_id] + 1) & 0xFFFFFFFF
         try:
-            self._mcap.add_message(channel_id, log_time_ns, data, publish_time_ns,
-                                   count & 0xFFFFFFFF)
+            self._mcap.add_message(channel_id, log_time_ns, data, publish_time_ns, sequence)
         except OSError as err:
             raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
-        self._counts[channel_id] = count
 
     def flush(self) -> None:
         """Close the open chunk (if it holds messages) and flush the file to the OS."""
@@ -240,12 +236,13 @@ class BagWriter:
     @property
     def message_count(self) -> int:
         """Number of messages written so far."""
-        return sum(self._counts.values())
+        return self._mcap.message_count
 
     @property
     def topics(self) -> List[TopicInfo]:
         """The registered topics with their message counts so far."""
-        return [TopicInfo(t.name, t.msgtype, self._counts[cid], t.serialization_format,
+        counts = self._mcap.channel_message_counts
+        return [TopicInfo(t.name, t.msgtype, counts.get(cid, 0), t.serialization_format,
                           t.offered_qos_profiles, t.type_description_hash)
                 for cid, t in self._topics.items()]
 
