@@ -159,7 +159,7 @@ class PlantNode(Node):
     def _on_command(self, data: bytes) -> None:
         try:
             msg = decode_joint_state(data)
-            msg.effort[0]
+            volts = msg.effort[0]
         except (CdrError, IndexError) as err:
             reject(self, 'drive_command', err)
             return
@@ -168,12 +168,12 @@ class PlantNode(Node):
         if sent is not None:
             self._latency_ns.append(time.monotonic_ns() - sent)
         if not self.lockstep:
-            self.latest_command = msg.effort[0]
+            self.latest_command = volts
             return
         if not self.started or self.done or stamp != self.k * self.ts_ns:
             return
         self.params.apply_pending()
-        self.plant.advance(msg.effort[0], self.ts_ns, self.disturbance)
+        self.plant.advance(volts, self.ts_ns, self.disturbance)
         self.k += 1
         self._published_at[self.k] = time.monotonic_ns()
         self._publish_state()

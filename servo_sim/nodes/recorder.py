@@ -100,9 +100,7 @@ class RecorderNode(Node):
         self.changes: list[dict[str, Any]] = []
         self._loop_counts: dict[int, int] = {}
         self._subs_by_channel: dict[int, Any] = {}
-        self._loop_subs: list[Any] = []
         self._states_sub: Any = None
-        self._subs = []
         for topic, msg_type, type_name in LOOP_TOPICS:
             self._subscribe(topic, msg_type, type_name, RECORD_QOS, loop=True)
         for topic, msg_type, type_name, qos in EVENT_TOPICS:
@@ -116,9 +114,8 @@ class RecorderNode(Node):
     def _check_ready(self) -> None:
         """Publish ``~/ready`` once every loop publisher the graph shows is matched with us
         (the runner starts the plant only then, so not even tick 0 can be missed)."""
-        for sub in self._subs_by_channel.values():
-            if sub not in self._loop_subs:
-                continue
+        for channel in self._loop_counts:
+            sub = self._subs_by_channel[channel]
             known = self.count_publishers(sub.topic_name)
             if sub.get_publisher_count() < known or (known == 0 and sub is self._states_sub):
                 return
@@ -139,19 +136,15 @@ class RecorderNode(Node):
         else:
             callback = partial(self._on_stamped, channel)
         sub = self.create_subscription(msg_type, topic, callback, qos, raw=True)
-        self._subs.append(sub)
         self._subs_by_channel[channel] = sub
-        if loop:
-            self._loop_subs.append(sub)
-            if topic == 'joint_states':
-                self._states_sub = sub
+        if topic == 'joint_states':
+            self._states_sub = sub
 
     def _on_loop(self, channel: int, data: bytes) -> None:
         if self.writer.finished:
             return  # closed: callbacks already queued in the executor still arrive
         try:
-            sec, nsec = _STAMP.unpack_from(data, 4)
-            stamp = sec * 1_000_000_000 + nsec
+            stamp = stamp_of(data)
             self.writer.write(channel, data, stamp)
         except (StructError, BagError) as err:
             self._reject(channel, err)
