@@ -221,7 +221,7 @@ def test_realtime_mode_reports_deadlines_and_latency(ros_env, tmp_path):
 
 def test_realtime_plant_reports_its_end_at_once(ros_env):
     """The real-time loop ends in its own thread; the plant publishes its final diagnostics
-    within a housekeeping period (50 ms), not at the next 1 Hz report."""
+    from that thread right after the last tick, not at the next 1 Hz report."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
 
