@@ -4,9 +4,11 @@
 configured as :class:`servo_sim.bag.writer.BagWriter` needs it -- chunked, every index,
 statistics, summary offsets, CRCs of chunks and summary, no data-section CRC -- for the same
 sequence of calls (a test asserts byte equality).  The difference is the cost of a message:
-one ``struct.pack`` and three list appends into the open chunk (about 1 us) instead of the
-library's record objects and stream writes (about 6 us).  Every record except Message is
-serialized by ``mcap.records``.
+one ``struct.pack`` and four list appends into the open chunk (about 1 us) instead of the
+library's record objects and stream writes (about 6 us); a chunk's MessageIndex records are
+one ``struct.pack`` per channel (the library writes two stream calls per message), and one
+zstd compression context serves every chunk (``zstandard.compress`` makes a new one per call,
+~28 us).  Every other record is serialized by ``mcap.records``.
 
 Chunk policy: the open chunk is written, and the stream flushed to the OS, once it holds
 more than ``chunk_size`` bytes of records or ``chunk_messages`` messages.  Schema and
@@ -19,11 +21,11 @@ from __future__ import annotations
 import struct
 import zlib
 from collections import defaultdict
-from typing import IO, Any, DefaultDict, Dict, List, Mapping, Optional, Tuple
+from typing import IO, Any, DefaultDict, Dict, List, Mapping, Optional
 
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, MessageIndex,
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header,
                           Metadata, MetadataIndex, Schema, Statistics, SummaryOffset)
 
 from servo_sim.errors import BagError
@@ -39,13 +41,24 @@ COMPRESSIONS = ('zstd', 'lz4', '')
 _MESSAGE = struct.Struct('<BQHIQQ')
 _MESSAGE_FIELDS = _MESSAGE.size - 9
 _FOOTER_PREFIX = struct.Struct('<BQQQ')
+_INDEX_STRUCTS: Dict[int, struct.Struct] = {}
+
+
+def _message_index(channel_id: int, flat: List[int]) -> bytes:
+    """A MessageIndex record of ``flat`` = [log time, offset, log time, offset, ...]."""
+    n = len(flat)
+    st = _INDEX_STRUCTS.get(n)
+    if st is None:
+        st = _INDEX_STRUCTS[n] = struct.Struct(f'<BQHI{n}Q')
+    return st.pack(Opcode.MESSAGE_INDEX, 6 + 8 * n, channel_id, 8 * n, *flat)
 
 
 def _compressor(compression: str) -> Any:
     """The ``bytes -> bytes`` compressor of a chunk compression name."""
     if compression == 'zstd':
         import zstandard
-        return zstandard.compress
+        # the same bytes as zstandard.compress (level 3, content size written), one context
+        return zstandard.ZstdCompressor().compress
     if compression == 'lz4':
         import lz4.frame
         return lz4.frame.compress
@@ -77,7 +90,7 @@ class McapFileWriter:
         self._num = 0
         self._chunk_start = 0
         self._chunk_end = 0
-        self._index: Dict[int, List[Tuple[int, int]]] = {}
+        self._index: Dict[int, List[int]] = {}  # channel -> [log time, offset, ...]
         # summary
         self._schemas: Dict[int, Schema] = {}
         self._channels: Dict[int, Channel] = {}
@@ -149,7 +162,8 @@ class McapFileWriter:
         records = self._index.get(channel_id)
         if records is None:
             records = self._index[channel_id] = []
-        records.append((log_time, offset))
+        records.append(log_time)
+        records.append(offset)
         if self._num == 0:
             self._chunk_start = self._chunk_end = log_time
         elif log_time < self._chunk_start:
@@ -203,7 +217,7 @@ class McapFileWriter:
         index_start = self._pos
         for channel_id, records in self._index.items():
             index.message_index_offsets[channel_id] = index_start + self._records.count
-            MessageIndex(channel_id=channel_id, records=records).write(self._records)
+            self._records.write(_message_index(channel_id, records))
         index.message_index_length = self._records.count
         self._flush_records()
         self._chunk_indexes.append(index)
