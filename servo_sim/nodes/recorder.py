@@ -100,9 +100,11 @@ class RecorderNode(Node):
         self.changes: list[dict[str, Any]] = []
         self._loop_counts: dict[int, int] = {}
         self._subs_by_channel: dict[int, Any] = {}
-        self._states_sub: Any = None
+        self._need_publisher: set[int] = set()
         for topic, msg_type, type_name in LOOP_TOPICS:
-            self._subscribe(topic, msg_type, type_name, RECORD_QOS, loop=True)
+            channel = self._subscribe(topic, msg_type, type_name, RECORD_QOS, loop=True)
+            if topic != '/clock' or self.stop_after:
+                self._need_publisher.add(channel)
         for topic, msg_type, type_name, qos in EVENT_TOPICS:
             self._subscribe(topic, msg_type, type_name, qos, loop=False)
         ready_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -112,18 +114,26 @@ class RecorderNode(Node):
         self.get_logger().info(f'recording to {self.writer.path}')
 
     def _check_ready(self) -> None:
-        """Publish ``~/ready`` once every loop publisher the graph shows is matched with us
-        (the runner starts the plant only then, so not even tick 0 can be missed)."""
+        """Publish ``~/ready`` once every loop topic has a matched publisher and every
+        publisher the graph shows is matched with us (the runner starts the plant only then,
+        so not even tick 0 can be missed).  ``/clock`` needs a publisher only with
+        ``stop_after_ticks`` > 0 (the runner's lockstep runs): in real time nobody publishes it.
+
+        Counting only the publishers our graph view shows is not enough: it can lag the
+        runner's, and a writer matched after the start may not hand over its backlog.
+        """
         for channel in self._loop_counts:
             sub = self._subs_by_channel[channel]
             known = self.count_publishers(sub.topic_name)
-            if sub.get_publisher_count() < known or (known == 0 and sub is self._states_sub):
+            matched = sub.get_publisher_count()
+            if matched < known or (matched == 0 and channel in self._need_publisher):
                 return
         self._ready_timer.cancel()
         self.ready_pub.publish(Bool(data=True))
 
     def _subscribe(self, topic: str, msg_type: type, type_name: str, qos: Any, *,
-                   loop: bool) -> None:
+                   loop: bool) -> int:
+        """Subscribe raw to ``topic`` and register it in the bag; returns its channel id."""
         name = self.resolve_topic_name(topic)
         # record what the publishers offer (the loop QoS), not the recorder's deeper history
         offered = BAG_LOOP_QOS if qos is RECORD_QOS else _profile(qos)
@@ -135,10 +145,9 @@ class RecorderNode(Node):
             callback = partial(self._on_parameter_event, channel)
         else:
             callback = partial(self._on_stamped, channel)
-        sub = self.create_subscription(msg_type, topic, callback, qos, raw=True)
-        self._subs_by_channel[channel] = sub
-        if topic == 'joint_states':
-            self._states_sub = sub
+        self._subs_by_channel[channel] = self.create_subscription(msg_type, topic, callback,
+                                                                  qos, raw=True)
+        return channel
 
     def _on_loop(self, channel: int, data: bytes) -> None:
         if self.writer.finished:

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 import yaml
 
 from servo_sim.bag.reader import BagReader
@@ -391,3 +392,67 @@ def test_message_without_a_usable_stamp_is_dropped_and_recording_goes_on(ros_env
         got = [(m.log_time_ns, m.data) for m in reader.messages() if m.topic == '/joint_states']
         assert reader.topics['/diagnostics'].message_count == 0
     assert got == [(k * TS_NS, good[k]) for k in range(3)]
+
+
+def _spin_until(executor: Any, node: Any, condition: Callable[[], bool], what: str,
+                timeout: float = START_TIMEOUT_S) -> None:
+    """Spin ``executor`` until ``condition()`` holds (checked by a 10 ms timer of ``node``)."""
+    from rclpy.task import Future
+    done = Future()
+    timer = node.create_timer(0.01, lambda: condition() and not done.done()
+                              and done.set_result(True))
+    try:
+        executor.spin_until_future_complete(done, timeout_sec=timeout)
+    finally:
+        node.destroy_timer(timer)
+    assert done.done(), f'timed out after {timeout:g} s waiting for {what}'
+
+
+@pytest.mark.parametrize('stop_after, clock_needed', [(5, True), (0, False)])
+def test_ready_waits_for_a_publisher_on_every_loop_topic(stop_after, clock_needed, ros_env,
+                                                         tmp_path):
+    """``~/ready`` (the runner starts the plant on it) needs a matched publisher on every loop
+    topic, not only the ones the recorder happens to know of; ``/clock`` only in lockstep
+    runs (``stop_after_ticks`` > 0)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool
+
+    from servo_sim.nodes.recorder import RecorderNode
+    from servo_sim.nodes.runtime import LOOP_QOS
+
+    rclpy.init(args=['--ros-args', '-p', f'output:={tmp_path / "bag"}', '-p',
+                     f'stop_after_ticks:={stop_after}'])
+    recorder = peer = None
+    try:
+        recorder = RecorderNode(on_complete=lambda: None)
+        peer = rclpy.create_node('peer')
+        executor = SingleThreadedExecutor()
+        executor.add_node(recorder)
+        executor.add_node(peer)
+        ready: list[bool] = []
+        peer.create_subscription(Bool, '/recorder/ready', lambda msg: ready.append(msg.data),
+                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        subs = {sub.topic_name: sub for sub in recorder._subs_by_channel.values()}
+        last = '/clock' if clock_needed else '/drive_command'
+        first = [t for t in LOOP_TOPICS if t != last and (clock_needed or t != '/clock')]
+        pubs = [peer.create_publisher(Clock if t == '/clock' else JointState, t, LOOP_QOS)
+                for t in first]
+        _spin_until(executor, peer, lambda: all(subs[t].get_publisher_count() == 1
+                                                for t in first), 'the first publishers')
+        recorder._check_ready()  # its timer does this every 20 ms; publishing cancels it
+        assert not recorder._ready_timer.is_canceled(), f'ready with no publisher on {last}'
+        executor.spin_once(timeout_sec=0.05)  # a ready message would be taken here
+        assert ready == [], f'ready with no publisher on {last}'
+        pubs.append(peer.create_publisher(Clock if last == '/clock' else JointState, last,
+                                          LOOP_QOS))
+        _spin_until(executor, peer, lambda: ready == [True], f'ready after {last} matched')
+    finally:
+        for node in (peer, recorder):
+            if node is not None:
+                node.destroy_node()
+        rclpy.try_shutdown()
