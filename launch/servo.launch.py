@@ -1,10 +1,14 @@
 """Start the servo_sim node graph on a full ROS 2 install.
 
     ros2 launch servo_sim servo.launch.py [preset:=NAME|PATH.yaml] [namespace:=NS]
+                                          [loop_cpus:=LIST] [recorder_cpus:=LIST]
 
-preset     a preset name, resolved to share/servo_sim/config/<preset>.yaml (default: linear),
-           or the path of any ROS 2 parameter file (anything ending in .yaml / .yml)
-namespace  push the whole graph into NS (every topic name of the graph is relative)
+preset         a preset name, resolved to share/servo_sim/config/<preset>.yaml (default:
+               linear), or the path of any ROS 2 parameter file (ending in .yaml / .yml)
+namespace      push the whole graph into NS (every topic name of the graph is relative)
+loop_cpus      run the six loop nodes under `taskset -c LIST` (e.g. 1), as
+               `experiment --affinity auto` pins a lockstep run; empty (default): no pinning
+recorder_cpus  the same for the recorder (e.g. 0)
 
 Example: ros2 launch servo_sim servo.launch.py preset:=friction_compensated namespace:=joint2
 """
@@ -43,8 +47,12 @@ def launch_nodes(context):
     if not os.path.isfile(params_file):
         raise RuntimeError(f'servo.launch.py: no parameter file {params_file}')
     namespace = LaunchConfiguration('namespace')
-    return [
-        Node(
+    cpus = {'loop': LaunchConfiguration('loop_cpus').perform(context).strip(),
+            'recorder': LaunchConfiguration('recorder_cpus').perform(context).strip()}
+    nodes = []
+    for name in NODE_EXECUTABLES:
+        pinned = cpus['recorder' if name == 'recorder' else 'loop']
+        nodes.append(Node(
             package=PACKAGE,
             executable=name,
             name=name,
@@ -52,9 +60,9 @@ def launch_nodes(context):
             parameters=[params_file],
             output='screen',
             emulate_tty=True,
-        )
-        for name in NODE_EXECUTABLES
-    ]
+            prefix=f'taskset -c {pinned}' if pinned else None,
+        ))
+    return nodes
 
 
 def generate_launch_description():
@@ -65,5 +73,11 @@ def generate_launch_description():
         DeclareLaunchArgument(
             'namespace', default_value='',
             description='namespace of the whole node graph'),
+        DeclareLaunchArgument(
+            'loop_cpus', default_value='',
+            description='taskset CPU list of the six loop nodes (empty: no pinning)'),
+        DeclareLaunchArgument(
+            'recorder_cpus', default_value='',
+            description='taskset CPU list of the recorder (empty: no pinning)'),
         OpaqueFunction(function=launch_nodes),
     ])

@@ -216,3 +216,54 @@ def test_colcon_test_runs_the_pytest_suite(colcon_ws):
     assert tests >= 1 and bad == 0, ElementTree.tostring(root, encoding='unicode')[:2000]
     names = {case.get('name') for case in suite.iter('testcase')}
     assert 'test_package_imports' in names, names
+
+
+def _load_launch_file_with_stubs(monkeypatch):
+    """The launch file with stand-ins for launch/launch_ros (not on PyPI) that record what it
+    builds: Node(...) keyword arguments and LaunchConfiguration names."""
+    import types
+
+    def module(name, **attrs):
+        mod = types.ModuleType(name)
+        mod.__dict__.update(attrs)
+        monkeypatch.setitem(sys.modules, name, mod)
+        return mod
+
+    class Config:
+        def __init__(self, name):
+            self.name = name
+
+        def perform(self, context):
+            return context[self.name]
+
+    class Node:
+        def __init__(self, **kwargs):
+            self.kwargs = kwargs
+
+    module('launch', LaunchDescription=list)
+    module('launch.actions', DeclareLaunchArgument=lambda *a, **k: (a, k),
+           OpaqueFunction=lambda function: function)
+    module('launch.substitutions', LaunchConfiguration=Config)
+    module('launch_ros')
+    module('launch_ros.actions', Node=Node)
+    module('ament_index_python')
+    module('ament_index_python.packages', get_package_share_directory=lambda pkg: str(ROOT))
+    namespace: dict = {}
+    path = ROOT / 'launch' / 'servo.launch.py'
+    exec(compile(path.read_text(), str(path), 'exec'), namespace)
+    return namespace
+
+
+@pytest.mark.parametrize('loop_cpus, recorder_cpus', [('', ''), ('1', '0'), ('2-3', '0,1')])
+def test_launch_file_pins_like_the_runner(loop_cpus, recorder_cpus, monkeypatch):
+    launch = _load_launch_file_with_stubs(monkeypatch)
+    args = [a[0][0] for a in launch['generate_launch_description']()[:-1]]
+    assert args == ['preset', 'namespace', 'loop_cpus', 'recorder_cpus']
+    nodes = launch['launch_nodes']({'preset': 'full_kp30', 'namespace': 'ns',
+                                    'loop_cpus': loop_cpus, 'recorder_cpus': recorder_cpus})
+    assert [n.kwargs['executable'] for n in nodes] == list(_literal(
+        ROOT / 'launch' / 'servo.launch.py', 'NODE_EXECUTABLES'))
+    for node in nodes:
+        assert node.kwargs['parameters'] == [str(ROOT / 'config' / 'full_kp30.yaml')]
+        cpus = recorder_cpus if node.kwargs['executable'] == 'recorder' else loop_cpus
+        assert node.kwargs['prefix'] == (f'taskset -c {cpus}' if cpus else None)

@@ -14,7 +14,9 @@ the same QoS (LOOP_QOS, the recorder's RECORD_QOS), raw subscriptions, the same 
 (:func:`servo_sim.nodes.runtime.make_executor` driven by
 :class:`~servo_sim.nodes.runtime.Spinner`) and pre-encoded JointState/Clock bytes of the
 sizes the real nodes publish.  A node publishes when it has one message of each input (one
-tick in flight at a time, as in lockstep); nothing is decoded, computed or written.
+tick in flight at a time, as in lockstep); nothing is decoded, computed or written.  With
+one process per node the ring is placed on the CPUs as the runner places the graph
+(``affinity='auto'``: :func:`servo_sim.cli.experiment.cpu_affinity`), or not at all.
 ``python -m servo_sim.cli.bench_ring ROLE --ticks N --namespace NS`` is one ring node in a
 process of its own.
 """
@@ -33,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from servo_sim.cli.experiment import stop_processes
+from servo_sim.cli.experiment import AFFINITY_MODES, child_setup, cpu_affinity, stop_processes
 from servo_sim.core.cdr import encode_clock, encode_joint_state
 from servo_sim.params import PLANT, RECORDER
 
@@ -268,22 +270,23 @@ class RingResult:
         return self.ticks / self.loop_s if self.loop_s > 0 else 0.0
 
 
-def _pdeathsig() -> None:  # pragma: no cover - runs in the child
-    from servo_sim.cli.experiment import _pdeathsig as pdeathsig
-    pdeathsig()
-
-
 class Ring:
     """Run the floor ring once: all nodes in this process, or each in its own process.
 
     ``env`` is the environment of the children (ROS_DOMAIN_ID etc.); the caller sets the same
-    in ``os.environ`` before calling :meth:`run` (rclpy reads it at init).
+    in ``os.environ`` before calling :meth:`run` (rclpy reads it at init).  ``affinity``
+    places the children as ``experiment --affinity`` places the graph's processes
+    (:func:`servo_sim.cli.experiment.cpu_affinity`).
     """
 
     def __init__(self, *, ticks: int, processes: bool, namespace: str,
-                 env: Mapping[str, str] | None = None) -> None:
+                 env: Mapping[str, str] | None = None, affinity: str = 'auto') -> None:
+        if affinity not in AFFINITY_MODES:
+            raise ValueError(f'affinity must be one of {", ".join(AFFINITY_MODES)}, '
+                             f'not {affinity!r}')
         self.ticks = ticks
         self.processes = processes
+        self.affinity = affinity
         self.namespace = '/' + namespace.strip('/')
         self.env = dict(os.environ if env is None else env)
         self.topo = loop_topology()
@@ -312,6 +315,8 @@ class Ring:
         watch: CpuWatch | None = None
         try:
             roles = [r for r in self.topo if r != MONITOR]
+            cpus = (cpu_affinity(roles) if self.processes and self.affinity == 'auto'
+                    else {})
             if self.processes:
                 for role in roles:
                     log = tempfile.TemporaryFile()
@@ -320,7 +325,7 @@ class Ring:
                         [sys.executable, '-m', 'servo_sim.cli.bench_ring', role,
                          '--ticks', str(self.ticks), '--namespace', self.namespace],
                         env=self.env, stdin=subprocess.DEVNULL, stdout=log,
-                        stderr=subprocess.STDOUT, preexec_fn=_pdeathsig))
+                        stderr=subprocess.STDOUT, preexec_fn=child_setup(cpus.get(role))))
             else:
                 nodes = [make_ring_node(r, ticks=self.ticks, namespace=self.namespace,
                                         topo=self.topo) for r in roles]

@@ -41,7 +41,7 @@ import numpy as np
 from servo_sim.core import engine
 from servo_sim.core.plant import (Plant, damping, drive_voltage, dynamics, friction_torque,
                                   inertia, play, stribeck_curve)
-from servo_sim.params import PLANT, Config, tick_ns
+from servo_sim.params import PLANT, RECORDER, Config, tick_ns
 
 #: The runner waits this long for the recorder after the last tick (experiment's default is
 #: 120 s; a 5 s run drains in well under a second, so a stuck run fails sooner here).
@@ -445,7 +445,7 @@ def bench_model(report: Report, settings: Settings, config: Config, preset: str)
 
 
 def _graph_run(config: Config, preset: str, *, single: bool, duration: float,
-               domains: Domains, workdir: Path) -> dict[str, float]:
+               domains: Domains, workdir: Path, affinity: str = 'auto') -> dict[str, float]:
     """One experiment run through the Runner; loop-phase figures."""
     from servo_sim.cli.bench_ring import CpuWatch
     from servo_sim.cli.experiment import Runner
@@ -453,7 +453,7 @@ def _graph_run(config: Config, preset: str, *, single: bool, duration: float,
         out = workdir / f'graph_{"sp" if single else "mp"}_{domain}'
         runner = Runner(name=preset, config=config, out=out, duration=duration,
                         single_process=single, namespace=namespace, progress=False,
-                        drain_timeout=DRAIN_TIMEOUT_S)
+                        drain_timeout=DRAIN_TIMEOUT_S, affinity=affinity)
         watch = CpuWatch(lambda: {name: p.pid for name, p in list(runner.procs.items())},
                          lambda: getattr(runner, '_loop_start', 0.0),
                          lambda: getattr(runner, '_loop_end', 0.0))
@@ -470,7 +470,8 @@ def _graph_run(config: Config, preset: str, *, single: bool, duration: float,
     return {'ticks': ticks, 'loop_s': measured, 'wall_s': result.wall_s,
             'drain_s': getattr(result, 'drain_s', float('nan')),
             'loop_only': loop_s > 0, 'ticks_per_s': ticks / measured,
-            'cpu_us_per_tick': _cpu_per_tick(watch.cpu_s, ticks)}
+            'cpu_us_per_tick': _cpu_per_tick(watch.cpu_s, ticks),
+            'pinned': sorted(name for name in runner.cpus)}
 
 
 def _cpu_per_tick(cpu_s: Mapping[str, float], ticks: int) -> dict[str, float]:
@@ -481,10 +482,12 @@ def _cpu_per_tick(cpu_s: Mapping[str, float], ticks: int) -> dict[str, float]:
     return out
 
 
-def _ring_run(*, processes: bool, ticks: int, domains: Domains) -> dict[str, float]:
+def _ring_run(*, processes: bool, ticks: int, domains: Domains,
+              affinity: str = 'auto') -> dict[str, float]:
     from servo_sim.cli.bench_ring import Ring
     with domains.fresh() as (_, namespace):
-        result = Ring(ticks=ticks, processes=processes, namespace=namespace).run()
+        result = Ring(ticks=ticks, processes=processes, namespace=namespace,
+                      affinity=affinity).run()
     return {'ticks': result.ticks, 'loop_s': result.loop_s, 'ticks_per_s': result.ticks_per_s,
             'cpu_us_per_tick': _cpu_per_tick(result.cpu_s, result.ticks)}
 
@@ -510,9 +513,11 @@ def bench_graph(report: Report, settings: Settings, config: Config, preset: str,
     workdir = Path(tempfile.mkdtemp(prefix='servo_bench_'))
     rates: dict[str, float] = {}
     try:
-        for key, single, goal, label in (
-                ('single_process', True, GOAL_SINGLE_PROCESS, '--single-process'),
-                ('processes', False, GOAL_PROCESSES, 'separate processes')):
+        for key, single, affinity, goal, label in (
+                ('single_process', True, 'off', GOAL_SINGLE_PROCESS, '--single-process'),
+                ('processes', False, 'auto', GOAL_PROCESSES, 'separate processes'),
+                ('processes_unpinned', False, 'off', GOAL_PROCESSES,
+                 'separate processes, --affinity off')):
             graph: list[dict[str, float]] = []
             ring: list[dict[str, float]] = []
             errors: list[str] = []
@@ -520,9 +525,10 @@ def bench_graph(report: Report, settings: Settings, config: Config, preset: str,
                 for runs, attempt in (
                         (graph, lambda: _graph_run(config, preset, single=single,
                                                    duration=settings.graph_duration,
-                                                   domains=domains, workdir=workdir)),
+                                                   domains=domains, workdir=workdir,
+                                                   affinity=affinity)),
                         (ring, lambda: _ring_run(processes=not single, ticks=ticks,
-                                                 domains=domains))):
+                                                 domains=domains, affinity=affinity))):
                     try:
                         runs.append(_retry(label, attempt))
                     except Exception as err:  # reported below; other figures go on
@@ -533,7 +539,8 @@ def bench_graph(report: Report, settings: Settings, config: Config, preset: str,
             rates[key] = g
             out[key] = {'graph_ticks_per_s': g, 'floor_ticks_per_s': f, 'floor_over_graph': ratio,
                         'goal_ticks_per_s': goal, 'goal_floor_ratio': GOAL_FLOOR_RATIO,
-                        'graph_runs': graph, 'floor_runs': ring, 'errors': errors}
+                        'affinity': affinity, 'graph_runs': graph, 'floor_runs': ring,
+                        'errors': errors}
             loop_only = all(r.get('loop_only') for r in graph)
             meets = ('goal met' if g >= goal and ratio <= GOAL_FLOOR_RATIO else
                      'goal missed' if graph and ring else '')
@@ -552,14 +559,22 @@ def bench_graph(report: Report, settings: Settings, config: Config, preset: str,
             g_cpu = _min_cpu(graph)
             f_cpu = _min_cpu(ring)
             if g_cpu and f_cpu:
-                # one process: one Python thread does the work (GIL); processes: all CPUs
-                cores = 1 if single else os.cpu_count() or 1
+                pinned = bool(graph and graph[0].get('pinned'))
+                if pinned:
+                    # the loop nodes share one CPU: their CPU per tick bounds the rate
+                    g_loop, f_loop = _loop_cpu(g_cpu), _loop_cpu(f_cpu)
+                    ceiling = (f'loop nodes on 1 CPU use graph {_num(g_loop)}, floor '
+                               f'{_num(f_loop)} us/tick: ceiling graph {_num(1e6 / g_loop)}, '
+                               f'floor {_num(1e6 / f_loop)} ticks/s')
+                else:
+                    # one process: one Python thread does the work (GIL); processes: all CPUs
+                    cores = 1 if single else os.cpu_count() or 1
+                    ceiling = (f'CPU-bound ceiling on {cores} CPU{"s" if cores > 1 else ""}: '
+                               f'graph {_num(cores * 1e6 / g_cpu["total"])}, floor '
+                               f'{_num(cores * 1e6 / f_cpu["total"])} ticks/s')
                 report.row(f'{label}: CPU per tick, all processes', f'{_num(g_cpu["total"])} us',
                            f'floor {_num(f_cpu["total"])} us',
-                           f'{_num(g_cpu["total"] / f_cpu["total"])} x',
-                           f'CPU-bound ceiling on {cores} CPU{"s" if cores > 1 else ""}: graph '
-                           f'{_num(cores * 1e6 / g_cpu["total"])}, floor '
-                           f'{_num(cores * 1e6 / f_cpu["total"])} ticks/s')
+                           f'{_num(g_cpu["total"] / f_cpu["total"])} x', ceiling)
                 if not single:
                     report.note('CPU us/tick by process, graph: ' + _cpu_text(g_cpu))
                     report.note('                        floor: ' + _cpu_text(f_cpu))
@@ -574,6 +589,11 @@ def _min_cpu(runs: list[dict[str, Any]]) -> dict[str, float]:
     """The CPU breakdown of the run with the least total CPU per tick (the least disturbed)."""
     done = [r['cpu_us_per_tick'] for r in runs if r.get('cpu_us_per_tick', {}).get('total')]
     return min(done, key=lambda c: c['total']) if done else {}
+
+
+def _loop_cpu(cpu: Mapping[str, float]) -> float:
+    """CPU us per tick of the loop nodes (every process but the runner and the recorder)."""
+    return sum(v for k, v in cpu.items() if k not in ('self', 'total', RECORDER))
 
 
 def _cpu_text(cpu: Mapping[str, float]) -> str:

@@ -1,6 +1,7 @@
 """``experiment``: run one step experiment through the node graph, record it, print metrics.
 
     experiment PRESET|PARAMS_FILE [--out BAG_DIR] [--duration SECONDS] [--single-process]
+               [--affinity auto|off]
     experiment --all [--single-process]
 
 Every node runs as its own process (``--single-process``: all nodes in this process with one
@@ -8,6 +9,7 @@ executor).  The runner writes the run's complete parameter file next to the bag,
 nodes with it, waits until the graph is connected (matched endpoints, no fixed sleeps), starts
 the plant (``~/start``), shows progress, lets the recorder close the bag after the last tick,
 stops every process (also on Ctrl-C or when a node dies) and prints the step metrics.
+A lockstep run of separate processes pins its loop nodes to one CPU (:func:`cpu_affinity`).
 Exit code 0 on success; 1 with a one-line reason on any failure.
 """
 
@@ -16,6 +18,7 @@ from __future__ import annotations
 import argparse
 import copy
 import ctypes
+import functools
 import os
 import shutil
 import signal
@@ -25,6 +28,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from collections.abc import Collection, Iterable
 from typing import Any
 
 from servo_sim.cli.report import metrics_table as report_table, write_metrics
@@ -47,6 +51,8 @@ DRAIN_TIMEOUT_S = 120.0
 DRAIN_QUIET_S = 1.0
 #: The runner checks children, stalls, progress and --set changes at least this often [s].
 SLICE_S = 0.05
+#: ``--affinity``: ``auto`` pins a lockstep graph of separate processes (see cpu_affinity).
+AFFINITY_MODES = ('auto', 'off')
 
 
 @dataclass(frozen=True)
@@ -121,6 +127,38 @@ def _pdeathsig() -> None:  # pragma: no cover - runs in the child
         pass
 
 
+def _child_setup(cpus: frozenset[int] | None) -> None:  # pragma: no cover - in the child
+    """Before exec: pin the child (every thread it will start inherits it), then pdeathsig."""
+    if cpus:
+        os.sched_setaffinity(0, cpus)
+    _pdeathsig()
+
+
+def child_setup(cpus: Collection[int] | None) -> Any:
+    """``preexec_fn`` of a graph process: its CPU set (None/empty: inherit) and pdeathsig."""
+    return functools.partial(_child_setup, frozenset(cpus) if cpus else None)
+
+
+def cpu_affinity(names: Iterable[str], *, cpus: Collection[int] | None = None
+                 ) -> dict[str, frozenset[int]]:
+    """CPU sets of a lockstep graph's processes (``--affinity auto``); {} = no pinning.
+
+    A lockstep tick is a relay: one loop node at a time computes and hands its message to
+    the next.  A hand-over between processes on one CPU is a context switch; between two
+    CPUs it also wakes the other CPU, which costs more CPU time than the node's own work
+    (measured here: the bare floor ring needs about 20 % less CPU per tick, and the graph
+    runs about 25 % more ticks/s, with its loop nodes on one CPU).  So the loop nodes share
+    the last allowed CPU and the recorder, which only listens, gets the others.  With fewer
+    than two allowed CPUs (``cpus``, default this process's) nothing is pinned.  Real time is
+    not pinned: its loop nodes together need more than one CPU at 1 kHz here.
+    """
+    allowed = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
+    if len(allowed) < 2:
+        return {}
+    loop, rest = frozenset(allowed[-1:]), frozenset(allowed[:-1])
+    return {name: rest if name == RECORDER else loop for name in names}
+
+
 def stop_processes(procs: Any, timeout: float = STOP_TIMEOUT_S) -> None:
     """SIGINT every live process, SIGKILL what has not exited after ``timeout`` [s]."""
     alive = [p for p in procs if p.poll() is None]
@@ -173,7 +211,11 @@ class Runner:
     def __init__(self, *, name: str, config: Config, out: Path, duration: float | None = None,
                  single_process: bool = False, mode: str | None = None,
                  namespace: str = '', changes: tuple[ScheduledChange, ...] = (),
-                 progress: bool | None = None, drain_timeout: float = DRAIN_TIMEOUT_S) -> None:
+                 progress: bool | None = None, drain_timeout: float = DRAIN_TIMEOUT_S,
+                 affinity: str = 'auto') -> None:
+        if affinity not in AFFINITY_MODES:
+            raise ExperimentError(f'--affinity must be one of {", ".join(AFFINITY_MODES)}, '
+                                  f'not {affinity!r}')
         self.name = name
         self.drain_timeout = drain_timeout
         self.namespace = '/' + namespace.strip('/') if namespace.strip('/') else ''
@@ -190,6 +232,9 @@ class Runner:
         self.ticks = duration_ticks(self.config)
         self.lockstep = self.config[PLANT]['mode'] == 'lockstep'
         self.single_process = single_process
+        #: process name -> CPU set the runner pins it to ({}: none; see cpu_affinity)
+        self.cpus = (cpu_affinity(run_nodes()) if affinity == 'auto' and self.lockstep
+                     and not single_process else {})
         self.progress = sys.stderr.isatty() if progress is None else progress
         self.stall_s = self.config[PLANT]['stall_timeout']
         self.procs: dict[str, subprocess.Popen] = {}
@@ -230,7 +275,7 @@ class Runner:
                     self.procs[name] = subprocess.Popen(
                         executable(name) + self._ros_args(params),
                         stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                        preexec_fn=_pdeathsig)
+                        preexec_fn=child_setup(self.cpus.get(name)))
             from servo_sim.nodes.runtime import make_executor, Spinner
             executor = make_executor()
             executor.add_node(node)
@@ -498,6 +543,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--set', action='append', default=[], metavar='TICK:NODE.NAME=VALUE',
                         help='set a parameter while the loop runs, once tick TICK is reached '
                         '(through the node\'s set_parameters service); repeatable')
+    parser.add_argument('--affinity', choices=AFFINITY_MODES, default='auto',
+                        help='auto (default): a lockstep run of separate processes pins the '
+                        'loop nodes to one CPU and the recorder to the others (with >= 2 '
+                        'CPUs); off: the OS places every process')
     parser.add_argument('--no-report', action='store_true',
                         help='with --all: skip figures and the claims check')
     return parser
@@ -515,7 +564,8 @@ def main(argv: list[str] | None = None) -> int:
         name, config = load(args.preset)
         runner = Runner(name=name, config=config, out=args.out or Path('bags') / name,
                         duration=args.duration, single_process=args.single_process,
-                        mode=args.mode, namespace=args.namespace, changes=changes)
+                        mode=args.mode, namespace=args.namespace, changes=changes,
+                        affinity=args.affinity)
         result = runner.run()
         for tick, change in runner.applied:
             print(f'{name}: set {change.node}.{change.name}={change.value} at tick {tick}')
@@ -543,6 +593,7 @@ def _run_all(args: argparse.Namespace) -> int:
             if value is not None:
                 command += [flag, str(value)]
         command += ['--single-process'] if args.single_process else []
+        command += ['--affinity', args.affinity]
         for text in args.set:
             command += ['--set', text]
         done = subprocess.run(command, stdin=subprocess.DEVNULL)

@@ -172,6 +172,40 @@ def test_killed_node_fails_the_run_and_leaves_nothing(ros_env, tmp_path):
     assert not [pid for pid in children if alive(pid)]
 
 
+def _thread_cpus(pid: int) -> set[frozenset[int]]:
+    """The CPU sets of every thread of ``pid`` (its DDS and executor threads included)."""
+    import os
+    return {frozenset(os.sched_getaffinity(int(task.name)))
+            for task in Path(f'/proc/{pid}/task').iterdir()}
+
+
+@pytest.mark.parametrize('affinity', ['auto', 'off'])
+def test_lockstep_processes_are_pinned_by_affinity(affinity, ros_env, tmp_path):
+    import os
+    allowed = sorted(os.sched_getaffinity(0))
+    if affinity == 'auto' and len(allowed) < 2:
+        pytest.skip('pinning needs two CPUs')
+    bag = tmp_path / affinity
+    runner = subprocess.Popen([exe('experiment'), 'linear', '--out', str(bag),
+                               '--duration', '600', '--affinity', affinity], env=ros_env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        children = _wait_running(runner, bag)
+        found = {name: _thread_cpus(_node_pid(children, name))
+                 for name in ('plant', 'encoder', 'step_reference', 'p_controller',
+                              'lead_compensator', 'friction_compensator', 'recorder')}
+    finally:
+        runner.send_signal(signal.SIGINT)
+        runner.communicate(timeout=30)
+    every = frozenset(allowed)
+    loop, rest = (frozenset(allowed[-1:]), frozenset(allowed[:-1])) if affinity == 'auto' \
+        else (every, every)
+    for name, cpus in found.items():
+        assert cpus == {rest if name == 'recorder' else loop}, name
+    assert runner.returncode == 130
+    assert not [pid for pid in children if alive(pid)]
+
+
 def test_stalled_node_is_reported(ros_env, tmp_path):
     params = tmp_path / 'stall.yaml'
     params.write_text('plant:\n  ros__parameters:\n    stall_timeout: 1.0\n')
