@@ -130,7 +130,10 @@ def _pdeathsig() -> None:  # pragma: no cover - runs in the child
 def _child_setup(cpus: frozenset[int] | None) -> None:  # pragma: no cover - in the child
     """Before exec: pin the child (every thread it will start inherits it), then pdeathsig."""
     if cpus:
-        os.sched_setaffinity(0, cpus)
+        try:
+            os.sched_setaffinity(0, cpus)
+        except OSError:
+            pass  # a CPU went away (cpuset changed): run where the OS puts us
     _pdeathsig()
 
 
@@ -150,8 +153,11 @@ def cpu_affinity(names: Iterable[str], *, cpus: Collection[int] | None = None
     runs about 25 % more ticks/s, with its loop nodes on one CPU).  So the loop nodes share
     the last allowed CPU and the recorder, which only listens, gets the others.  With fewer
     than two allowed CPUs (``cpus``, default this process's) nothing is pinned.  Real time is
-    not pinned: its loop nodes together need more than one CPU at 1 kHz here.
+    not pinned: its loop nodes together need more than one CPU at 1 kHz here.  Nor is
+    anything on an OS without ``sched_setaffinity``.
     """
+    if cpus is None and not hasattr(os, 'sched_getaffinity'):
+        return {}  # no CPU affinity on this OS
     allowed = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
     if len(allowed) < 2:
         return {}

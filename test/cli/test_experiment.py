@@ -3,9 +3,15 @@ are checked in test/nodes/test_graph.py."""
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+from typing import Any
+
 import pytest
 
-from servo_sim.cli.experiment import cpu_affinity, ExperimentError, Runner
+from servo_sim.cli.experiment import child_setup, cpu_affinity, ExperimentError, Runner
 from servo_sim.params import RECORDER
 from servo_sim.presets import load, run_nodes
 
@@ -53,3 +59,27 @@ def test_unknown_affinity_is_refused(tmp_path):
     name, config = load('linear')
     with pytest.raises(ExperimentError, match="--affinity must be one of auto, off, not 'on'"):
         Runner(name=name, config=config, out=tmp_path / 'bag', duration=0.1, affinity='on')
+
+
+def test_an_os_without_cpu_affinity_pins_nothing(monkeypatch):
+    monkeypatch.delattr('os.sched_getaffinity')
+    assert cpu_affinity(run_nodes()) == {}
+
+
+def _cpus_of_child(preexec: Any) -> list[int]:
+    done = subprocess.run([sys.executable, '-c',
+                           'import os; print(sorted(os.sched_getaffinity(0)))'],
+                          preexec_fn=preexec, capture_output=True, text=True, check=True)
+    return json.loads(done.stdout)
+
+
+def test_child_setup_pins_the_child_before_it_starts():
+    allowed = sorted(os.sched_getaffinity(0))
+    assert _cpus_of_child(child_setup({allowed[-1]})) == [allowed[-1]]
+    assert _cpus_of_child(child_setup(None)) == allowed
+
+
+def test_child_setup_with_a_cpu_that_is_gone_runs_the_child_unpinned():
+    allowed = sorted(os.sched_getaffinity(0))
+    missing = max(allowed) + 1000
+    assert _cpus_of_child(child_setup({missing})) == allowed
