@@ -26,9 +26,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from collections.abc import Collection, Iterable
 from typing import Any
 
 from servo_sim.cli.report import metrics_table as report_table, write_metrics
@@ -149,8 +149,7 @@ def cpu_affinity(names: Iterable[str], *, cpus: Collection[int] | None = None
     A lockstep tick is a relay: one loop node at a time computes and hands its message to
     the next.  A hand-over between processes on one CPU is a context switch; between two
     CPUs it also wakes the other CPU, which costs more CPU time than the node's own work
-    (measured here: the bare floor ring needs about 20 % less CPU per tick, and the graph
-    runs about 25 % more ticks/s, with its loop nodes on one CPU).  So the loop nodes share
+    (``servo_benchmark`` measures both placements side by side).  So the loop nodes share
     the last allowed CPU and the recorder, which only listens, gets the others.  With fewer
     than two allowed CPUs (``cpus``, default this process's) nothing is pinned.  Real time is
     not pinned: its loop nodes together need more than one CPU at 1 kHz here.  Nor is
