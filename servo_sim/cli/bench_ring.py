@@ -35,7 +35,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from servo_sim.cli.experiment import AFFINITY_MODES, child_setup, cpu_affinity, stop_processes
+from servo_sim.cli.experiment import (AFFINITY_MODES, cpu_affinity, pdeathsig, pin_process,
+                                      stop_processes)
 from servo_sim.core.cdr import encode_clock, encode_joint_state
 from servo_sim.params import PLANT, RECORDER
 
@@ -325,7 +326,7 @@ class Ring:
                         [sys.executable, '-m', 'servo_sim.cli.bench_ring', role,
                          '--ticks', str(self.ticks), '--namespace', self.namespace],
                         env=self.env, stdin=subprocess.DEVNULL, stdout=log,
-                        stderr=subprocess.STDOUT, preexec_fn=child_setup(cpus.get(role))))
+                        stderr=subprocess.STDOUT, preexec_fn=pdeathsig))
             else:
                 nodes = [make_ring_node(r, ticks=self.ticks, namespace=self.namespace,
                                         topo=self.topo) for r in roles]
@@ -338,6 +339,9 @@ class Ring:
             self._spinner = Spinner(executor, monitor, 0.05)
             self._connect(monitor)
             roles_pids = dict(zip(roles, (p.pid for p in self.procs)))
+            for role, pid in roles_pids.items():  # once connected, as the runner does
+                if role in cpus:
+                    pin_process(pid, cpus[role])
             start = 0.0
             watch = CpuWatch(lambda: roles_pids, lambda: start, lambda: self._end)
             watch.start()

@@ -9,7 +9,8 @@ executor).  The runner writes the run's complete parameter file next to the bag,
 nodes with it, waits until the graph is connected (matched endpoints, no fixed sleeps), starts
 the plant (``~/start``), shows progress, lets the recorder close the bag after the last tick,
 stops every process (also on Ctrl-C or when a node dies) and prints the step metrics.
-A lockstep run of separate processes pins its loop nodes to one CPU (:func:`cpu_affinity`).
+A lockstep run of separate processes pins its loop nodes to one CPU once the graph is
+connected (:func:`cpu_affinity`, :func:`pin_process`).
 Exit code 0 on success; 1 with a one-line reason on any failure.
 """
 
@@ -18,7 +19,6 @@ from __future__ import annotations
 import argparse
 import copy
 import ctypes
-import functools
 import os
 import shutil
 import signal
@@ -119,7 +119,7 @@ class Result:
     drain_s: float = 0.0
 
 
-def _pdeathsig() -> None:  # pragma: no cover - runs in the child
+def pdeathsig() -> None:  # pragma: no cover - runs in the child
     """Children die with the runner (no orphans even if it is SIGKILLed)."""
     try:
         ctypes.CDLL('libc.so.6').prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
@@ -127,19 +127,23 @@ def _pdeathsig() -> None:  # pragma: no cover - runs in the child
         pass
 
 
-def _child_setup(cpus: frozenset[int] | None) -> None:  # pragma: no cover - in the child
-    """Before exec: pin the child (every thread it will start inherits it), then pdeathsig."""
-    if cpus:
+def pin_process(pid: int, cpus: Collection[int]) -> None:
+    """Pin every thread of the live process ``pid`` to ``cpus``; best effort (Linux /proc).
+
+    Threads it starts later inherit the CPU set of the thread that starts them, so once every
+    thread is pinned the whole process stays pinned.  Two passes: a thread started during
+    the first is pinned by the second.  A thread or process that is gone is skipped.
+    """
+    for _ in range(2):
         try:
-            os.sched_setaffinity(0, cpus)
+            tids = [int(task.name) for task in Path(f'/proc/{pid}/task').iterdir()]
         except OSError:
-            pass  # a CPU went away (cpuset changed): run where the OS puts us
-    _pdeathsig()
-
-
-def child_setup(cpus: Collection[int] | None) -> Any:
-    """``preexec_fn`` of a graph process: its CPU set (None/empty: inherit) and pdeathsig."""
-    return functools.partial(_child_setup, frozenset(cpus) if cpus else None)
+            return
+        for tid in tids:
+            try:
+                os.sched_setaffinity(tid, cpus)
+            except OSError:
+                pass  # the thread ended, or a CPU went away (cpuset changed)
 
 
 def cpu_affinity(names: Iterable[str], *, cpus: Collection[int] | None = None
@@ -280,12 +284,15 @@ class Runner:
                     self.procs[name] = subprocess.Popen(
                         executable(name) + self._ros_args(params),
                         stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                        preexec_fn=child_setup(self.cpus.get(name)))
+                        preexec_fn=pdeathsig)
             from servo_sim.nodes.runtime import make_executor, Spinner
             executor = make_executor()
             executor.add_node(node)
             self._spinner = Spinner(executor, node, SLICE_S)
             self._connect(node, self._check_children)
+            # pinned once connected: the processes start up on every CPU, the loop runs on one
+            for name, cpus in self.cpus.items():
+                pin_process(self.procs[name].pid, cpus)
             self._start_plant(node)
             self._loop_start = time.monotonic()
             mcap = self.out / f'{self.out.name}_0.mcap'
@@ -293,6 +300,10 @@ class Runner:
                             lambda: self.procs[RECORDER].poll() is not None,
                             drained=lambda: mcap.stat().st_size if mcap.exists() else 0,
                             close=lambda: self.procs[RECORDER].send_signal(signal.SIGINT))
+            if self.cpus:  # the loop is over: shut down on every CPU
+                allowed = os.sched_getaffinity(0)
+                for name in self.cpus:
+                    pin_process(self.procs[name].pid, allowed)
             self._stop_children()
             code = self.procs[RECORDER].returncode
             if code != 0:

@@ -7,11 +7,10 @@ import json
 import os
 import subprocess
 import sys
-from typing import Any
 
 import pytest
 
-from servo_sim.cli.experiment import child_setup, cpu_affinity, ExperimentError, Runner
+from servo_sim.cli.experiment import cpu_affinity, ExperimentError, pin_process, Runner
 from servo_sim.params import RECORDER
 from servo_sim.presets import load, run_nodes
 
@@ -66,20 +65,59 @@ def test_an_os_without_cpu_affinity_pins_nothing(monkeypatch):
     assert cpu_affinity(run_nodes()) == {}
 
 
-def _cpus_of_child(preexec: Any) -> list[int]:
-    done = subprocess.run([sys.executable, '-c',
-                           'import os; print(sorted(os.sched_getaffinity(0)))'],
-                          preexec_fn=preexec, capture_output=True, text=True, check=True)
-    return json.loads(done.stdout)
+#: a child with three threads that starts a fourth once it reads a line; prints each
+#: thread's CPU set (sorted lists) as one JSON line per request
+_CHILD = """
+import json, os, sys, threading
+stop = threading.Event()
+def idle():
+    stop.wait()
+for _ in range(3):
+    threading.Thread(target=idle, daemon=True).start()
+print('up', flush=True)
+sys.stdin.readline()
+threading.Thread(target=idle, daemon=True).start()
+tids = [int(t) for t in os.listdir('/proc/self/task')]
+print(json.dumps(sorted(sorted(os.sched_getaffinity(t)) for t in tids)), flush=True)
+sys.stdin.readline()
+"""
 
 
-def test_child_setup_pins_the_child_before_it_starts():
+def _child() -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, '-c', _CHILD], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == 'up'
+    return proc
+
+
+def _thread_cpus(proc: subprocess.Popen) -> list[list[int]]:
+    """Start the child's fourth thread, then read every thread's CPU set."""
+    proc.stdin.write('\n')
+    proc.stdin.flush()
+    found = json.loads(proc.stdout.readline())
+    proc.stdin.write('\n')
+    proc.stdin.flush()
+    proc.wait(timeout=10)
+    return found
+
+
+def test_pin_process_pins_every_thread_and_the_ones_it_starts_later():
     allowed = sorted(os.sched_getaffinity(0))
-    assert _cpus_of_child(child_setup({allowed[-1]})) == [allowed[-1]]
-    assert _cpus_of_child(child_setup(None)) == allowed
+    proc = _child()
+    pin_process(proc.pid, {allowed[-1]})
+    found = _thread_cpus(proc)
+    assert len(found) == 5  # main + 3 + the one started after pinning
+    assert found == [[allowed[-1]]] * 5
 
 
-def test_child_setup_with_a_cpu_that_is_gone_runs_the_child_unpinned():
+def test_pin_process_with_a_cpu_that_is_gone_leaves_the_process_as_it_was():
     allowed = sorted(os.sched_getaffinity(0))
-    missing = max(allowed) + 1000
-    assert _cpus_of_child(child_setup({missing})) == allowed
+    proc = _child()
+    pin_process(proc.pid, {max(allowed) + 1000})
+    assert _thread_cpus(proc) == [allowed] * 5
+
+
+def test_pin_process_of_a_process_that_is_gone_does_nothing():
+    proc = subprocess.Popen([sys.executable, '-c', 'pass'])
+    proc.wait()
+    pin_process(proc.pid, {0})
