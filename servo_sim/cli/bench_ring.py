@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from servo_sim.cli.experiment import (AFFINITY_MODES, cpu_affinity, pdeathsig, pin_process,
+from servo_sim.cli.experiment import (check_affinity, cpu_affinity, pdeathsig, pin_process,
                                       stop_processes)
 from servo_sim.core.cdr import encode_clock, encode_joint_state
 from servo_sim.params import PLANT, RECORDER
@@ -282,9 +282,7 @@ class Ring:
 
     def __init__(self, *, ticks: int, processes: bool, namespace: str,
                  env: Mapping[str, str] | None = None, affinity: str = 'auto') -> None:
-        if affinity not in AFFINITY_MODES:
-            raise ValueError(f'affinity must be one of {", ".join(AFFINITY_MODES)}, '
-                             f'not {affinity!r}')
+        check_affinity(affinity)
         self.ticks = ticks
         self.processes = processes
         self.affinity = affinity

@@ -146,6 +146,13 @@ def pin_process(pid: int, cpus: Collection[int]) -> None:
                 pass  # the thread ended, or a CPU went away (cpuset changed)
 
 
+def check_affinity(affinity: str) -> None:
+    """Raise ExperimentError unless ``affinity`` is one of AFFINITY_MODES."""
+    if affinity not in AFFINITY_MODES:
+        raise ExperimentError(f'--affinity must be one of {", ".join(AFFINITY_MODES)}, '
+                              f'not {affinity!r}')
+
+
 def cpu_affinity(names: Iterable[str], *, cpus: Collection[int] | None = None
                  ) -> dict[str, frozenset[int]]:
     """CPU sets of a lockstep graph's processes (``--affinity auto``); {} = no pinning.
@@ -222,9 +229,7 @@ class Runner:
                  namespace: str = '', changes: tuple[ScheduledChange, ...] = (),
                  progress: bool | None = None, drain_timeout: float = DRAIN_TIMEOUT_S,
                  affinity: str = 'auto') -> None:
-        if affinity not in AFFINITY_MODES:
-            raise ExperimentError(f'--affinity must be one of {", ".join(AFFINITY_MODES)}, '
-                                  f'not {affinity!r}')
+        check_affinity(affinity)
         self.name = name
         self.drain_timeout = drain_timeout
         self.namespace = '/' + namespace.strip('/') if namespace.strip('/') else ''
