@@ -1,14 +1,16 @@
 """Start the servo_sim node graph on a full ROS 2 install.
 
     ros2 launch servo_sim servo.launch.py [preset:=NAME|PATH.yaml] [namespace:=NS]
-                                          [loop_cpus:=LIST] [recorder_cpus:=LIST]
+                                          [relay_cpus:=LIST] [side_cpus:=LIST]
 
 preset         a preset name, resolved to share/servo_sim/config/<preset>.yaml (default:
                linear), or the path of any ROS 2 parameter file (ending in .yaml / .yml)
 namespace      push the whole graph into NS (every topic name of the graph is relative)
-loop_cpus      run the six loop nodes under `taskset -c LIST` (e.g. 1), as
-               `experiment --affinity auto` pins a lockstep run; empty (default): no pinning
-recorder_cpus  the same for the recorder (e.g. 0)
+relay_cpus     run the nodes of a lockstep tick's critical path (plant, encoder,
+               p_controller, lead_compensator, friction_compensator) under `taskset -c LIST`
+               (e.g. 1), as `experiment --affinity auto` pins a lockstep run; empty
+               (default): no pinning
+side_cpus      the same for the nodes beside it, step_reference and the recorder (e.g. 0)
 
 Example: ros2 launch servo_sim servo.launch.py preset:=friction_compensated namespace:=joint2
 """
@@ -33,6 +35,8 @@ NODE_EXECUTABLES = (
     'friction_compensator',
     'recorder',
 )
+# the nodes off a lockstep tick's critical path (servo_sim.cli.experiment.SIDE_NODES)
+SIDE_NODES = ('step_reference', 'recorder')
 
 
 def preset_path(preset):
@@ -47,11 +51,11 @@ def launch_nodes(context):
     if not os.path.isfile(params_file):
         raise RuntimeError(f'servo.launch.py: no parameter file {params_file}')
     namespace = LaunchConfiguration('namespace')
-    cpus = {'loop': LaunchConfiguration('loop_cpus').perform(context).strip(),
-            'recorder': LaunchConfiguration('recorder_cpus').perform(context).strip()}
+    cpus = {'relay': LaunchConfiguration('relay_cpus').perform(context).strip(),
+            'side': LaunchConfiguration('side_cpus').perform(context).strip()}
     nodes = []
     for name in NODE_EXECUTABLES:
-        pinned = cpus['recorder' if name == 'recorder' else 'loop']
+        pinned = cpus['side' if name in SIDE_NODES else 'relay']
         nodes.append(Node(
             package=PACKAGE,
             executable=name,
@@ -74,10 +78,10 @@ def generate_launch_description():
             'namespace', default_value='',
             description='namespace of the whole node graph'),
         DeclareLaunchArgument(
-            'loop_cpus', default_value='',
-            description='taskset CPU list of the six loop nodes (empty: no pinning)'),
+            'relay_cpus', default_value='',
+            description='taskset CPU list of the five relay nodes (empty: no pinning)'),
         DeclareLaunchArgument(
-            'recorder_cpus', default_value='',
-            description='taskset CPU list of the recorder (empty: no pinning)'),
+            'side_cpus', default_value='',
+            description='taskset CPU list of step_reference and the recorder (empty: none)'),
         OpaqueFunction(function=launch_nodes),
     ])

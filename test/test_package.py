@@ -17,6 +17,8 @@ import xml.etree.ElementTree as ElementTree
 
 import pytest
 
+from servo_sim.cli.experiment import SIDE_NODES
+
 ROOT = Path(__file__).resolve().parents[1]
 VENV = ROOT / '.venv'
 PKG = 'servo_sim'
@@ -254,16 +256,18 @@ def _load_launch_file_with_stubs(monkeypatch):
     return namespace
 
 
-@pytest.mark.parametrize('loop_cpus, recorder_cpus', [('', ''), ('1', '0'), ('2-3', '0,1')])
-def test_launch_file_pins_like_the_runner(loop_cpus, recorder_cpus, monkeypatch):
+@pytest.mark.parametrize('relay_cpus, side_cpus', [('', ''), ('1', '0'), ('2-3', '0,1')])
+def test_launch_file_pins_like_the_runner(relay_cpus, side_cpus, monkeypatch):
     launch = _load_launch_file_with_stubs(monkeypatch)
     args = [a[0][0] for a in launch['generate_launch_description']()[:-1]]
-    assert args == ['preset', 'namespace', 'loop_cpus', 'recorder_cpus']
+    assert args == ['preset', 'namespace', 'relay_cpus', 'side_cpus']
+    assert set(launch['SIDE_NODES']) == SIDE_NODES
     nodes = launch['launch_nodes']({'preset': 'full_kp30', 'namespace': 'ns',
-                                    'loop_cpus': loop_cpus, 'recorder_cpus': recorder_cpus})
+                                    'relay_cpus': relay_cpus, 'side_cpus': side_cpus})
     assert [n.kwargs['executable'] for n in nodes] == list(_literal(
         ROOT / 'launch' / 'servo.launch.py', 'NODE_EXECUTABLES'))
     for node in nodes:
         assert node.kwargs['parameters'] == [str(ROOT / 'config' / 'full_kp30.yaml')]
-        cpus = recorder_cpus if node.kwargs['executable'] == 'recorder' else loop_cpus
+        side = node.kwargs['executable'] in launch['SIDE_NODES']
+        cpus = side_cpus if side else relay_cpus
         assert node.kwargs['prefix'] == (f'taskset -c {cpus}' if cpus else None)

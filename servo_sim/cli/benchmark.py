@@ -38,10 +38,11 @@ from typing import Any
 
 import numpy as np
 
+from servo_sim.cli.experiment import SIDE_NODES
 from servo_sim.core import engine
 from servo_sim.core.plant import (Plant, damping, drive_voltage, dynamics, friction_torque,
                                   inertia, play, stribeck_curve)
-from servo_sim.params import PLANT, RECORDER, Config, tick_ns
+from servo_sim.params import PLANT, Config, tick_ns
 
 #: The runner waits this long for the recorder after the last tick (experiment's default is
 #: 120 s; a 5 s run drains in well under a second, so a stuck run fails sooner here).
@@ -561,9 +562,9 @@ def bench_graph(report: Report, settings: Settings, config: Config, preset: str,
             if g_cpu and f_cpu:
                 pinned = bool(graph and graph[0].get('pinned'))
                 if pinned:
-                    # the loop nodes share one CPU: their CPU per tick bounds the rate
-                    g_loop, f_loop = _loop_cpu(g_cpu), _loop_cpu(f_cpu)
-                    ceiling = (f'loop nodes on 1 CPU use graph {_num(g_loop)}, floor '
+                    # the relay nodes share one CPU: their CPU per tick bounds the rate
+                    g_loop, f_loop = _relay_cpu(g_cpu), _relay_cpu(f_cpu)
+                    ceiling = (f'relay nodes on 1 CPU use graph {_num(g_loop)}, floor '
                                f'{_num(f_loop)} us/tick: ceiling graph {_num(1e6 / g_loop)}, '
                                f'floor {_num(1e6 / f_loop)} ticks/s')
                 else:
@@ -591,9 +592,10 @@ def _min_cpu(runs: list[dict[str, Any]]) -> dict[str, float]:
     return min(done, key=lambda c: c['total']) if done else {}
 
 
-def _loop_cpu(cpu: Mapping[str, float]) -> float:
-    """CPU us per tick of the loop nodes (every process but the runner and the recorder)."""
-    return sum(v for k, v in cpu.items() if k not in ('self', 'total', RECORDER))
+def _relay_cpu(cpu: Mapping[str, float]) -> float:
+    """CPU us per tick of the relay nodes: the processes ``--affinity auto`` pins to one CPU
+    (all but the runner and ``experiment.SIDE_NODES``)."""
+    return sum(v for k, v in cpu.items() if k not in ('self', 'total') and k not in SIDE_NODES)
 
 
 def _cpu_text(cpu: Mapping[str, float]) -> str:

@@ -9,8 +9,8 @@ executor).  The runner writes the run's complete parameter file next to the bag,
 nodes with it, waits until the graph is connected (matched endpoints, no fixed sleeps), starts
 the plant (``~/start``), shows progress, lets the recorder close the bag after the last tick,
 stops every process (also on Ctrl-C or when a node dies) and prints the step metrics.
-A lockstep run of separate processes pins its loop nodes to one CPU once the graph is
-connected (:func:`cpu_affinity`, :func:`pin_process`).
+A lockstep run of separate processes pins the nodes of its critical path to one CPU and the
+others to the rest once the graph is connected (:func:`cpu_affinity`, :func:`pin_process`).
 Exit code 0 on success; 1 with a one-line reason on any failure.
 """
 
@@ -37,7 +37,8 @@ from servo_sim.core.metrics import StepInfo, step_metrics
 import yaml
 
 from servo_sim.errors import ExperimentError, ParameterError, ServoSimError
-from servo_sim.params import EXPERIMENT, LOOP_NODES, PLANT, RECORDER, Config, tick_ns, validate
+from servo_sim.params import (EXPERIMENT, LOOP_NODES, PLANT, RECORDER, STEP_REFERENCE, Config,
+                              tick_ns, validate)
 from servo_sim.presets import PRESETS, load, params_file_text, run_nodes
 
 #: topic -> minimum subscriptions the runner waits for (the recorder is one of them).
@@ -53,6 +54,9 @@ DRAIN_QUIET_S = 1.0
 SLICE_S = 0.05
 #: ``--affinity``: ``auto`` pins a lockstep graph of separate processes (see cpu_affinity).
 AFFINITY_MODES = ('auto', 'off')
+#: The processes ``--affinity auto`` keeps off the relay's CPU: the nodes off a lockstep
+#: tick's critical path (the test suite checks this against the node classes' topology).
+SIDE_NODES = frozenset((RECORDER, STEP_REFERENCE))
 
 
 @dataclass(frozen=True)
@@ -157,22 +161,25 @@ def cpu_affinity(names: Iterable[str], *, cpus: Collection[int] | None = None
                  ) -> dict[str, frozenset[int]]:
     """CPU sets of a lockstep graph's processes (``--affinity auto``); {} = no pinning.
 
-    A lockstep tick is a relay: one loop node at a time computes and hands its message to
-    the next.  A hand-over between processes on one CPU is a context switch; between two
-    CPUs it also wakes the other CPU, which costs more CPU time than the node's own work
-    (``servo_benchmark`` measures both placements side by side).  So the loop nodes share
-    the last allowed CPU and the recorder, which only listens, gets the others.  With fewer
-    than two allowed CPUs (``cpus``, default this process's) nothing is pinned.  Real time is
-    not pinned: its loop nodes together need more than one CPU at 1 kHz here.  Nor is
-    anything on an OS without ``sched_setaffinity``.
+    A lockstep tick is a relay along its critical path (plant -> encoder -> p_controller ->
+    lead_compensator -> friction_compensator -> plant): one node at a time computes and hands
+    its message to the next.  A hand-over between processes on one CPU is a context switch;
+    between two CPUs it also wakes the other CPU, which costs more CPU time than the node's
+    own work (``servo_benchmark`` measures both placements side by side).  So the relay
+    nodes share the last allowed CPU, and the nodes beside the relay (:data:`SIDE_NODES`:
+    the recorder, which only listens, and step_reference, which feeds p_controller from the
+    side) get the others.  With fewer than two allowed CPUs (``cpus``, default this
+    process's) nothing is pinned.  Real time is not pinned: at 1 kHz the relay nodes alone
+    keep one CPU 91-96 % busy here, no slack for a one-period deadline.  Nor is anything on an
+    OS without ``sched_setaffinity``.
     """
     if cpus is None and not hasattr(os, 'sched_getaffinity'):
         return {}  # no CPU affinity on this OS
     allowed = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
     if len(allowed) < 2:
         return {}
-    loop, rest = frozenset(allowed[-1:]), frozenset(allowed[:-1])
-    return {name: rest if name == RECORDER else loop for name in names}
+    relay, side = frozenset(allowed[-1:]), frozenset(allowed[:-1])
+    return {name: side if name in SIDE_NODES else relay for name in names}
 
 
 def stop_processes(procs: Any, timeout: float = STOP_TIMEOUT_S) -> None:

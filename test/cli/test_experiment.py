@@ -10,30 +10,41 @@ import sys
 
 import pytest
 
-from servo_sim.cli.experiment import cpu_affinity, ExperimentError, pin_process, Runner
+from servo_sim.cli.bench_ring import count_hops
+from servo_sim.cli.experiment import (cpu_affinity, ExperimentError, pin_process, Runner,
+                                      SIDE_NODES)
 from servo_sim.params import RECORDER
 from servo_sim.presets import load, run_nodes
 
 LOOP = ('plant', 'encoder', 'step_reference', 'p_controller', 'lead_compensator',
         'friction_compensator')
+#: the critical path of a lockstep tick, written out
+RELAY = ('plant', 'encoder', 'p_controller', 'lead_compensator', 'friction_compensator')
 
 
 def test_the_graph_is_the_loop_nodes_and_the_recorder():
     assert sorted(run_nodes()) == sorted(LOOP + (RECORDER,))
 
 
-@pytest.mark.parametrize('cpus, loop, recorder', [
+def test_side_nodes_are_the_nodes_off_the_critical_path():
+    path = count_hops().critical_path
+    assert set(path) == set(RELAY)
+    assert SIDE_NODES == set(run_nodes()) - set(path) == {'step_reference', RECORDER}
+
+
+@pytest.mark.parametrize('cpus, relay, side', [
     ({0, 1}, {1}, {0}),
     ({0, 1, 2, 3}, {3}, {0, 1, 2}),
     ({2, 5}, {5}, {2}),
     ({7, 3, 5}, {7}, {3, 5}),
 ])
-def test_loop_nodes_share_the_last_cpu_and_the_recorder_gets_the_rest(cpus, loop, recorder):
+def test_relay_nodes_share_the_last_cpu_and_the_side_nodes_get_the_rest(cpus, relay, side):
     plan = cpu_affinity(run_nodes(), cpus=cpus)
     assert set(plan) == set(run_nodes())
-    assert plan[RECORDER] == recorder
-    for name in LOOP:
-        assert plan[name] == loop, name
+    for name in RELAY:
+        assert plan[name] == relay, name
+    for name in ('step_reference', RECORDER):
+        assert plan[name] == side, name
 
 
 @pytest.mark.parametrize('cpus', [set(), {0}, {3}])

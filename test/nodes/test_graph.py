@@ -198,10 +198,10 @@ def test_lockstep_processes_are_pinned_by_affinity(affinity, ros_env, tmp_path):
         runner.send_signal(signal.SIGINT)
         runner.communicate(timeout=30)
     every = frozenset(allowed)
-    loop, rest = (frozenset(allowed[-1:]), frozenset(allowed[:-1])) if affinity == 'auto' \
+    relay, side = (frozenset(allowed[-1:]), frozenset(allowed[:-1])) if affinity == 'auto' \
         else (every, every)
     for name, cpus in found.items():
-        assert cpus == {rest if name == 'recorder' else loop}, name
+        assert cpus == {side if name in ('step_reference', 'recorder') else relay}, name
     assert runner.returncode == 130
     assert not [pid for pid in children if alive(pid)]
 
