@@ -563,10 +563,10 @@ def bench_graph(report: Report, settings: Settings, config: Config, preset: str,
                 pinned = bool(graph and graph[0].get('pinned'))
                 if pinned:
                     # the relay nodes share one CPU: their CPU per tick bounds the rate
-                    g_loop, f_loop = _relay_cpu(g_cpu), _relay_cpu(f_cpu)
-                    ceiling = (f'relay nodes on 1 CPU use graph {_num(g_loop)}, floor '
-                               f'{_num(f_loop)} us/tick: ceiling graph {_num(1e6 / g_loop)}, '
-                               f'floor {_num(1e6 / f_loop)} ticks/s')
+                    g_relay, f_relay = _relay_cpu(g_cpu), _relay_cpu(f_cpu)
+                    ceiling = (f'relay nodes on 1 CPU use graph {_num(g_relay)}, floor '
+                               f'{_num(f_relay)} us/tick: ceiling graph {_num(1e6 / g_relay)}, '
+                               f'floor {_num(1e6 / f_relay)} ticks/s')
                 else:
                     # one process: one Python thread does the work (GIL); processes: all CPUs
                     cores = 1 if single else os.cpu_count() or 1
