@@ -74,6 +74,26 @@ def read_trace(path: str | Path, *, namespace: str | None = None,
     return Trace(t_ns=t_ns, signals=signals, config=config or {})
 
 
+def tick_summary(path: str | Path, *, ts_ns: int) -> str:
+    """Per loop topic of a bag: messages, distinct stamps and their tick range (for errors).
+
+    ``ts_ns`` is the tick period [ns].  E.g. ``joint_states 1001 messages, 1000 ticks
+    0..999`` names a topic that holds a tick twice and lacks tick 1000.
+    """
+    stamps: dict[str, list[int]] = {}
+    with BagReader(path) as reader:
+        for msg in reader.messages():
+            base = msg.topic.rpartition('/')[2]
+            if base in LOOP_TOPIC_NAMES:
+                stamps.setdefault(base, []).append(decode_joint_state(msg.data).stamp_ns)
+    parts = []
+    for topic, values in sorted(stamps.items()):
+        ticks = sorted({stamp // ts_ns for stamp in values})
+        parts.append(f'{topic} {len(values)} messages, {len(ticks)} ticks '
+                     f'{ticks[0]}..{ticks[-1]}')
+    return '; '.join(parts) or 'no loop topic'
+
+
 def embedded_config(custom_data: dict[str, str]) -> Config | None:
     """The full configuration a bag embeds (custom_data ``servo_sim.config``), if any."""
     text = custom_data.get('servo_sim.config', '')

@@ -534,14 +534,15 @@ class Runner:
                 f'(see the plant log: it names the input that went silent)')
 
     def _evaluate(self, wall: float) -> Result:
-        from servo_sim.bag.trace import read_trace
+        from servo_sim.bag.trace import read_trace, tick_summary
         try:
             trace = read_trace(self.out, strict=self.lockstep)
         except ServoSimError as err:
             raise ExperimentError(f'{self.out}: cannot read the recording: {err}') from err
         if self.lockstep and len(trace) != self.ticks + 1:
             raise ExperimentError(f'{self.out}: recorded {len(trace)} ticks, expected '
-                                  f'{self.ticks + 1}')
+                                  f'{self.ticks + 1} '
+                                  f'({tick_summary(self.out, ts_ns=self.ts_ns)})')
         metrics = step_metrics(trace.t_ns, trace['reference'], trace['theta_s'])
         write_metrics(self.out, self.name, len(trace), metrics, wall_s=wall)
         loop_s = self._loop_end - self._loop_start if self._loop_end else 0.0

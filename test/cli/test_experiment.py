@@ -132,3 +132,21 @@ def test_pin_process_of_a_process_that_is_gone_does_nothing():
     proc = subprocess.Popen([sys.executable, '-c', 'pass'])
     proc.wait()
     pin_process(proc.pid, {0})
+
+
+def test_a_short_recording_is_reported_with_its_ticks_per_topic(tmp_path):
+    """The runner's "recorded N ticks" error says which topic holds which ticks."""
+    from servo_sim.bag import BagWriter
+    from servo_sim.core.cdr import encode_joint_state
+    name, config = load('linear')
+    runner = Runner(name=name, config=config, out=tmp_path / 'bag', duration=0.003)
+    assert runner.ticks == 3
+    ts = runner.ts_ns
+    with BagWriter(tmp_path / 'bag') as writer:
+        channel = writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+        for k in (0, 1, 1, 2):  # tick 1 twice, tick 3 missing
+            writer.write(channel, encode_joint_state(stamp_ns=k * ts, names=('j',),
+                                                     position=(0.0,), velocity=(0.0,)), k * ts)
+    with pytest.raises(ExperimentError, match=r'recorded 3 ticks, expected 4 '
+                       r'\(joint_states 4 messages, 3 ticks 0\.\.2\)'):
+        runner._evaluate(0.0)
