@@ -47,6 +47,11 @@ EXPECTED_SUBSCRIBERS = {
     'lead_command': 2, 'drive_command': 2, 'motor_state': 1, '/clock': 1,
 }
 CONNECT_TIMEOUT_S = 60.0
+#: A second publisher on a loop topic (another graph in this ROS domain and namespace) that
+#: is still there after this long [s] fails the run; it may be a dead run's stale endpoint.
+FOREIGN_TIMEOUT_S = 5.0
+#: While the loop runs, the runner looks for a second publisher this often [s].
+FOREIGN_CHECK_S = 0.2
 STOP_TIMEOUT_S = 5.0
 DRAIN_TIMEOUT_S = 120.0
 DRAIN_QUIET_S = 1.0
@@ -435,11 +440,15 @@ class Runner:
             raise KeyboardInterrupt  # Ctrl-C/SIGTERM, raised here: between callbacks
 
     def _connect(self, node: Any, check: Any) -> None:
-        deadline = time.monotonic() + CONNECT_TIMEOUT_S
+        start = time.monotonic()
+        deadline = start + CONNECT_TIMEOUT_S
         missing = 'nothing yet'
         while time.monotonic() < deadline:
             check()
-            missing = self._missing_endpoints(node)
+            foreign = self._foreign_publishers(node)
+            if foreign and time.monotonic() - start > FOREIGN_TIMEOUT_S:
+                raise ExperimentError(foreign)
+            missing = foreign or self._missing_endpoints(node)
             if not missing and not self.recorder_ready:
                 missing = 'the recorder has not matched every loop publisher yet'
             if not missing:
@@ -448,12 +457,33 @@ class Runner:
         raise ExperimentError(f'graph did not connect within {CONNECT_TIMEOUT_S:g} s: '
                               f'{missing}')
 
-    def _missing_endpoints(self, node: Any) -> str:
+    def _loop_topics(self) -> list[tuple[str, int]]:
+        """(topic as the graph names it, subscribers the runner waits for) of this run."""
+        topics = []
         for topic, subs in EXPECTED_SUBSCRIBERS.items():
             if topic == '/clock' and not self.lockstep:
                 continue  # no sim time in real-time mode
             if self.namespace and topic == '/clock':
                 topic = 'clock'  # remapped into the namespace
+            topics.append((topic, subs))
+        return topics
+
+    def _foreign_publishers(self, node: Any) -> str:
+        """Why the run cannot be trusted if a loop topic has a second publisher, else ''.
+
+        Another graph in the same ROS domain and namespace feeds its ticks into this one's
+        nodes and bag (a waiting plant even starts once it sees this graph).
+        """
+        for topic, _ in self._loop_topics():
+            pubs = node.count_publishers(topic)
+            if pubs > 1:
+                return (f'{topic} has {pubs} publishers: another servo graph runs in ROS '
+                        f'domain {os.environ.get("ROS_DOMAIN_ID", "0")} under this namespace; '
+                        f'use --namespace NS or another ROS_DOMAIN_ID')
+        return ''
+
+    def _missing_endpoints(self, node: Any) -> str:
+        for topic, subs in self._loop_topics():
             pubs = node.count_publishers(topic)
             have = node.count_subscribers(topic) - (topic == 'joint_states')
             if pubs < 1 or have < subs:
@@ -484,6 +514,7 @@ class Runner:
         started = time.monotonic()
         end_stamp = self.ticks * self.ts_ns
         level, level_since, closed = -1, time.monotonic(), False
+        checked = started
         while not done():
             check()
             now = time.monotonic()
@@ -506,6 +537,12 @@ class Runner:
                 k = max(self.last_stamp, 0) // self.ts_ns
                 print(f'\r{self.name}: tick {k}/{self.ticks} ({100 * k / self.ticks:.0f} %)'
                       f'  {k / (now - started):.0f} ticks/s', end='', file=sys.stderr)
+            if now - checked > FOREIGN_CHECK_S:
+                checked = now
+                foreign = self._foreign_publishers(node)
+                if foreign:
+                    raise ExperimentError(f'at tick {max(self.last_stamp, 0) // self.ts_ns}: '
+                                          f'{foreign}')
             self._apply_changes(node)
             self._spin()
         self._done_at = time.monotonic()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import time
@@ -169,6 +170,47 @@ def test_killed_node_fails_the_run_and_leaves_nothing(ros_env, tmp_path):
     assert runner.returncode == 1
     assert 'encoder' in stderr and len(stderr.strip().splitlines()) == 1
     assert elapsed < 10.0
+    assert not [pid for pid in children if alive(pid)]
+
+
+def _foreign_plant(env: dict[str, str]) -> subprocess.Popen:
+    """A second plant in the same domain and namespace: it autostarts once it sees a graph."""
+    return subprocess.Popen([exe('plant')], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+
+
+def test_a_second_graph_in_the_domain_is_refused(ros_env, tmp_path):
+    """Its ticks would flow into this graph's nodes and bag: the runner refuses to go on."""
+    foreign = _foreign_plant(ros_env)
+    try:
+        done = run_experiment(['linear', '--out', str(tmp_path / 'bag'), '--duration', '60'],
+                              ros_env, timeout=90)
+    finally:
+        foreign.send_signal(signal.SIGINT)
+        foreign.wait(timeout=30)
+    assert done.returncode == 1, done.stderr
+    lines = [ln for ln in done.stderr.splitlines() if ln.startswith('experiment:')]
+    assert len(lines) == 1, done.stderr
+    assert 'joint_states has 2 publishers: another servo graph runs in ROS domain ' \
+        f'{ros_env["ROS_DOMAIN_ID"]}' in lines[0]
+    assert '--namespace' in lines[0]
+
+
+def test_a_graph_that_appears_mid_run_fails_the_run(ros_env, tmp_path):
+    bag = tmp_path / 'intruded'
+    runner = subprocess.Popen([exe('experiment'), 'linear', '--out', str(bag),
+                               '--duration', '600'], env=ros_env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    children = _wait_running(runner, bag)
+    foreign = _foreign_plant(ros_env)
+    try:
+        _, stderr = runner.communicate(timeout=60)
+    finally:
+        foreign.send_signal(signal.SIGINT)
+        foreign.wait(timeout=30)
+    assert runner.returncode == 1, stderr
+    assert re.search(r'^experiment: at tick \d+: joint_states has 2 publishers: another '
+                     r'servo graph', stderr, re.MULTILINE), stderr
     assert not [pid for pid in children if alive(pid)]
 
 
