@@ -153,11 +153,9 @@ def _node_pid(children: list[int], name: str) -> int:
     pytest.fail(f'no {name} process among {children}')
 
 
-def test_killed_node_fails_the_run_and_leaves_nothing(ros_env, tmp_path):
+def test_killed_node_fails_the_run_and_leaves_nothing(start_runner, tmp_path):
     bag = tmp_path / 'killed'
-    runner = subprocess.Popen([exe('experiment'), 'linear', '--out', str(bag),
-                               '--duration', '600'], env=ros_env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True)
+    runner = start_runner(['linear', '--out', str(bag), '--duration', '600'])
     children = _wait_running(runner, bag)
     assert len(children) == 7
     encoder = _node_pid(children, 'encoder')
@@ -196,11 +194,9 @@ def test_a_second_graph_in_the_domain_is_refused(ros_env, tmp_path):
     assert '--namespace' in lines[0]
 
 
-def test_a_graph_that_appears_mid_run_fails_the_run(ros_env, tmp_path):
+def test_a_graph_that_appears_mid_run_fails_the_run(ros_env, start_runner, tmp_path):
     bag = tmp_path / 'intruded'
-    runner = subprocess.Popen([exe('experiment'), 'linear', '--out', str(bag),
-                               '--duration', '600'], env=ros_env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True)
+    runner = start_runner(['linear', '--out', str(bag), '--duration', '600'])
     children = _wait_running(runner, bag)
     foreign = _foreign_plant(ros_env)
     try:
@@ -222,15 +218,14 @@ def _thread_cpus(pid: int) -> set[frozenset[int]]:
 
 
 @pytest.mark.parametrize('affinity', ['auto', 'off'])
-def test_lockstep_processes_are_pinned_by_affinity(affinity, ros_env, tmp_path):
+def test_lockstep_processes_are_pinned_by_affinity(affinity, start_runner, tmp_path):
     import os
     allowed = sorted(os.sched_getaffinity(0))
     if affinity == 'auto' and len(allowed) < 2:
         pytest.skip('pinning needs two CPUs')
     bag = tmp_path / affinity
-    runner = subprocess.Popen([exe('experiment'), 'linear', '--out', str(bag),
-                               '--duration', '600', '--affinity', affinity], env=ros_env,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    runner = start_runner(['linear', '--out', str(bag), '--duration', '600',
+                           '--affinity', affinity])
     try:
         children = _wait_running(runner, bag)
         found = {name: _thread_cpus(_node_pid(children, name))
@@ -248,13 +243,11 @@ def test_lockstep_processes_are_pinned_by_affinity(affinity, ros_env, tmp_path):
     assert not [pid for pid in children if alive(pid)]
 
 
-def test_stalled_node_is_reported(ros_env, tmp_path):
+def test_stalled_node_is_reported(start_runner, tmp_path):
     params = tmp_path / 'stall.yaml'
     params.write_text('plant:\n  ros__parameters:\n    stall_timeout: 1.0\n')
     bag = tmp_path / 'stall'
-    runner = subprocess.Popen([exe('experiment'), str(params), '--out', str(bag),
-                               '--duration', '600'], env=ros_env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True)
+    runner = start_runner([str(params), '--out', str(bag), '--duration', '600'])
     children = _wait_running(runner, bag)
     lead = _node_pid(children, 'lead_compensator')
     import os
