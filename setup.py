@@ -36,7 +36,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', _files('config/*.yaml') + _files('config/*.xml')),
+        ('share/' + package_name + '/config', _files('config/*.yaml')),
         ('share/' + package_name + '/launch', _files('launch/*.launch.py')),
     ],
     install_requires=['setuptools'],

@@ -196,7 +196,6 @@ def test_colcon_build_installs_ament_layout(colcon_ws):
     share = prefix / 'share' / PKG
     assert sorted(p.name for p in (share / 'config').glob('*.yaml')) == \
         _source_files('config/*.yaml')
-    assert (share / 'config' / 'fastdds.xml').is_file()  # the Fast DDS profile
     assert sorted(p.name for p in (share / 'launch').glob('*.launch.py')) == \
         _source_files('launch/*.launch.py')
     assert _source_files('launch/*.launch.py'), 'no launch file in the source tree'

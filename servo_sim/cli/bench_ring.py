@@ -307,8 +307,7 @@ class Ring:
         """Start, connect, run ``ticks`` ticks, stop everything; RuntimeError on failure."""
         import rclpy
 
-        from servo_sim.nodes.runtime import make_executor, Spinner, use_fastdds_profile
-        use_fastdds_profile()  # as every servo_sim process: the same middleware settings
+        from servo_sim.nodes.runtime import make_executor, Spinner
         rclpy.init(args=[])
         nodes: list[Any] = []
         executor = None
@@ -426,13 +425,12 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from servo_sim.nodes.runtime import spin, use_fastdds_profile
+    from servo_sim.nodes.runtime import spin
     parser = argparse.ArgumentParser(prog='bench_ring')
     parser.add_argument('role')
     parser.add_argument('--ticks', type=int, required=True)
     parser.add_argument('--namespace', default='')
     args = parser.parse_args(argv)
-    use_fastdds_profile()
     rclpy.init(args=[])
     node = None
     try:

@@ -648,9 +648,8 @@ def rcl_timer(period_ns: int, duration_s: float, domains: Domains) -> dict[str, 
     """An rcl wall timer at 1/period on the servo_sim executor: callbacks vs periods."""
     import rclpy
 
-    from servo_sim.nodes.runtime import make_executor, Spinner, use_fastdds_profile
+    from servo_sim.nodes.runtime import make_executor, Spinner
     with domains.fresh():
-        use_fastdds_profile()
         rclpy.init(args=[])
         node = None
         executor = None

@@ -58,7 +58,7 @@ from servo_sim.bag.qos import QosProfile, parse_qos_profiles
 from servo_sim.bag.reader import BagReader
 from servo_sim.core.cdr import encode_clock
 from servo_sim.errors import ServoSimError
-from servo_sim.nodes.runtime import LOOP_QOS, use_fastdds_profile
+from servo_sim.nodes.runtime import LOOP_QOS
 
 #: Topics that stay absolute when the node is pushed into a namespace.
 GLOBAL_TOPICS = frozenset({'/clock', '/parameter_events', '/rosout', '/tf', '/tf_static'})
@@ -468,7 +468,6 @@ def main(args: list[str] | None = None) -> int:
 def _replay(plan: ReplayPlan, reader: BagReader, ros_argv: list[str],
             options: argparse.Namespace) -> int:
     """Init rclpy, play, shut down (the demos' main pattern); ServoSimError propagates."""
-    use_fastdds_profile()
     try:
         rclpy.init(args=ros_argv)
     except Exception as err:  # rcl's argument errors carry a multi-line text

@@ -15,7 +15,6 @@
 
 from __future__ import annotations
 
-import os
 import signal
 import sys
 import time
@@ -255,34 +254,8 @@ class StopRequest:
         signal.signal(signal.SIGTERM, handler)
 
 
-#: The environment variables Fast DDS reads its XML profiles from (the first is the one set).
-PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
-PROFILE_FILE = 'fastdds.xml'
-
-
-def use_fastdds_profile() -> str:
-    """Point Fast DDS at servo_sim's ``config/fastdds.xml`` unless the user chose a profile.
-
-    Call before the process's first ``rclpy.init`` (Fast DDS reads the variable once, at its
-    first participant); children started afterwards inherit it.  A variable that is already
-    set, also to '' (= no profile), is left alone.  Returns the profile file in effect ('' =
-    none).
-    """
-    for name in PROFILE_VARIABLES:
-        if name in os.environ:
-            return os.environ[name]
-    from servo_sim.presets import config_dir
-    path = config_dir() / PROFILE_FILE
-    if not path.is_file():
-        return ''
-    os.environ[PROFILE_VARIABLES[0]] = str(path)
-    return str(path)
-
-
 def init(args: list[str] | None = None) -> StopRequest:
-    """``rclpy.init`` (with servo_sim's Fast DDS profile, :func:`use_fastdds_profile`) without
-    rclpy's signal handlers; returns the stop flag it installs."""
-    use_fastdds_profile()
+    """``rclpy.init`` without rclpy's signal handlers; returns the stop flag it installs."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopRequest()
     stop.install()
