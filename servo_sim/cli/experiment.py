@@ -175,8 +175,8 @@ def cpu_affinity(names: Iterable[str], *, cpus: Collection[int] | None = None
     the recorder, which only listens, and step_reference, which feeds p_controller from the
     side) get the others.  With fewer than two allowed CPUs (``cpus``, default this
     process's) nothing is pinned.  Real time is not pinned: at 1 kHz the relay nodes alone
-    keep one CPU 91-96 % busy here, no slack for a one-period deadline.  Nor is anything on an
-    OS without ``sched_setaffinity``.
+    need 0.9-1.2 ms of CPU per 1-ms period here, no slack for a one-period deadline.  Nor is
+    anything on an OS without ``sched_setaffinity``.
     """
     if cpus is None and not hasattr(os, 'sched_getaffinity'):
         return {}  # no CPU affinity on this OS
