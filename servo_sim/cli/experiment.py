@@ -478,8 +478,9 @@ class Runner:
             pubs = node.count_publishers(topic)
             if pubs > 1:
                 return (f'{topic} has {pubs} publishers: another servo graph runs in ROS '
-                        f'domain {os.environ.get("ROS_DOMAIN_ID", "0")} under this namespace; '
-                        f'use --namespace NS or another ROS_DOMAIN_ID')
+                        f'domain {os.environ.get("ROS_DOMAIN_ID", "0")} under namespace '
+                        f'{self.namespace or "/"}; use --namespace NS or another '
+                        f'ROS_DOMAIN_ID')
         return ''
 
     def _missing_endpoints(self, node: Any) -> str:
@@ -562,9 +563,7 @@ class Runner:
 
     def _stall_reason(self, node: Any) -> str:
         k = max(self.last_stamp, 0) // self.ts_ns
-        topics = [('clock' if self.namespace and t == '/clock' else t)
-                  for t in EXPECTED_SUBSCRIBERS]
-        silent = [topic for topic in topics if node.count_publishers(topic) < 1]
+        silent = [topic for topic, _ in self._loop_topics() if node.count_publishers(topic) < 1]
         if silent:
             return (f'loop stalled at tick {k}: no publisher left on {", ".join(silent)}')
         return (f'loop stalled at tick {k}: no progress for {self.stall_s + 1.0:g} s '

@@ -191,7 +191,7 @@ def test_a_second_graph_in_the_domain_is_refused(ros_env, tmp_path):
     assert len(lines) == 1, done.stderr
     assert 'joint_states has 2 publishers: another servo graph runs in ROS domain ' \
         f'{ros_env["ROS_DOMAIN_ID"]}' in lines[0]
-    assert '--namespace' in lines[0]
+    assert 'under namespace /;' in lines[0] and '--namespace' in lines[0]
 
 
 def test_a_graph_that_appears_mid_run_fails_the_run(ros_env, start_runner, tmp_path):
