@@ -57,6 +57,8 @@ EVENT_TOPICS = (
 )
 
 _STAMP = struct.Struct('<iI')
+#: How often the recorder looks for a loop topic with a second publisher [s].
+_CROWD_CHECK_S = 1.0
 
 
 def stamp_of(data: bytes) -> int:
@@ -111,7 +113,22 @@ class RecorderNode(Node):
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.ready_pub = self.create_publisher(Bool, '~/ready', ready_qos)
         self._ready_timer = self.create_timer(0.02, self._check_ready)
+        self._crowded: set[int] = set()
+        self._crowd_timer = self.create_timer(_CROWD_CHECK_S, self._check_crowded)
         self.get_logger().info(f'recording to {self.writer.path}')
+
+    def _check_crowded(self) -> None:
+        """Log once per loop topic that has more than one publisher: another graph in this
+        ROS domain and namespace, whose messages end up in the bag too."""
+        for channel in self._loop_counts:
+            sub = self._subs_by_channel[channel]
+            count = sub.get_publisher_count()
+            if count > 1 and channel not in self._crowded:
+                self._crowded.add(channel)
+                self.get_logger().error(
+                    f'{sub.topic_name} has {count} publishers: another graph runs in this ROS '
+                    f'domain and namespace, and its messages are recorded too (start one '
+                    f'under another namespace or ROS_DOMAIN_ID)')
 
     def _check_ready(self) -> None:
         """Publish ``~/ready`` once every loop topic has a matched publisher and every

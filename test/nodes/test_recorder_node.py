@@ -313,6 +313,31 @@ def test_sigkill_loses_at_most_the_open_chunk(ros_env, tmp_path, record_property
     assert 0 <= lost < DEFAULT_CHUNK_MESSAGES
 
 
+def test_a_second_graph_is_reported_once_per_topic(ros_env, tmp_path):
+    """Two plants in one domain and namespace: the recorder says so, once per topic."""
+    log = tmp_path / 'recorder.log'
+    recorder = _start_recorder(tmp_path / 'crowded', ros_env, log)
+    plants = [subprocess.Popen([exe(PLANT), '--ros-args', '-p', 'autostart:=false'],
+                               env=ros_env, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+              for _ in range(2)]
+    try:
+        def warned() -> list[str]:
+            return [ln for ln in log.read_text(errors='replace').splitlines()
+                    if 'has 2 publishers: another graph' in ln]
+        lines = _wait_for(lambda: len(warned()) >= 3 and warned(), 'the warnings',
+                          START_TIMEOUT_S, (recorder, *plants))
+        # not a synchronisation: a window of 2 more checks (1 s apart), still one line a topic
+        time.sleep(2.5)
+        lines = warned()
+    finally:
+        for proc in plants:
+            _stop(proc)
+        _stop(recorder)
+    topics = sorted(ln.split(']: ', 1)[1].split(' has ')[0] for ln in lines)
+    assert topics == ['/clock', '/joint_states', '/motor_state'], lines
+
+
 # --- parameter changes during a run -----------------------------------------------------
 def _effect_tick(recorded: Any, before: float, after: float) -> int:
     """First tick whose controller output matches gain ``after`` instead of ``before``."""
