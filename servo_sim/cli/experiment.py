@@ -610,8 +610,9 @@ def _parser() -> argparse.ArgumentParser:
                         '(through the node\'s set_parameters service); repeatable')
     parser.add_argument('--affinity', choices=AFFINITY_MODES, default='auto',
                         help='auto (default): a lockstep run of separate processes pins the '
-                        'loop nodes to one CPU and the recorder to the others (with >= 2 '
-                        'CPUs); off: the OS places every process')
+                        'relay nodes (plant, encoder, p_controller, lead_compensator, '
+                        'friction_compensator) to one CPU and step_reference and the recorder '
+                        'to the others (with >= 2 CPUs); off: the OS places every process')
     parser.add_argument('--no-report', action='store_true',
                         help='with --all: skip figures and the claims check')
     return parser
