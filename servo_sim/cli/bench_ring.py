@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from servo_sim.cli.experiment import (check_affinity, cpu_affinity, pdeathsig, pin_process,
+from servo_sim.cli.experiment import (check_affinity, cpu_affinity, pdeathsig, pin_processes,
                                       stop_processes)
 from servo_sim.core.cdr import encode_clock, encode_joint_state
 from servo_sim.params import PLANT, RECORDER
@@ -337,9 +337,7 @@ class Ring:
             self._spinner = Spinner(executor, monitor, 0.05)
             self._connect(monitor)
             roles_pids = dict(zip(roles, (p.pid for p in self.procs)))
-            for role, pid in roles_pids.items():  # once connected, as the runner does
-                if role in cpus:
-                    pin_process(pid, cpus[role])
+            pin_processes(roles_pids, cpus)  # once connected, as the runner does
             start = 0.0
             watch = CpuWatch(lambda: roles_pids, lambda: start, lambda: self._end)
             watch.start()

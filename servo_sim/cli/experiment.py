@@ -26,7 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Collection, Iterable
+from collections.abc import Collection, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -153,6 +153,13 @@ def pin_process(pid: int, cpus: Collection[int]) -> None:
                 os.sched_setaffinity(tid, cpus)
             except OSError:
                 pass  # the thread ended, or a CPU went away (cpuset changed)
+
+
+def pin_processes(pids: Mapping[str, int], plan: Mapping[str, Collection[int]]) -> None:
+    """:func:`pin_process` every process of ``pids`` (name -> pid) that ``plan`` names."""
+    for name, cpus in plan.items():
+        if name in pids:
+            pin_process(pids[name], cpus)
 
 
 def check_affinity(affinity: str) -> None:
@@ -308,8 +315,8 @@ class Runner:
             self._spinner = Spinner(executor, node, SLICE_S)
             self._connect(node, self._check_children)
             # pinned once connected: the processes start up on every CPU, the loop runs on one
-            for name, cpus in self.cpus.items():
-                pin_process(self.procs[name].pid, cpus)
+            pids = {name: proc.pid for name, proc in self.procs.items()}
+            pin_processes(pids, self.cpus)
             self._start_plant(node)
             self._loop_start = time.monotonic()
             mcap = self.out / f'{self.out.name}_0.mcap'
@@ -318,9 +325,7 @@ class Runner:
                             drained=lambda: mcap.stat().st_size if mcap.exists() else 0,
                             close=lambda: self.procs[RECORDER].send_signal(signal.SIGINT))
             if self.cpus:  # the loop is over: shut down on every CPU
-                allowed = os.sched_getaffinity(0)
-                for name in self.cpus:
-                    pin_process(self.procs[name].pid, allowed)
+                pin_processes(pids, dict.fromkeys(self.cpus, os.sched_getaffinity(0)))
             self._stop_children()
             code = self.procs[RECORDER].returncode
             if code != 0:

@@ -11,8 +11,8 @@ import sys
 import pytest
 
 from servo_sim.cli.bench_ring import count_hops
-from servo_sim.cli.experiment import (cpu_affinity, ExperimentError, pin_process, Runner,
-                                      SIDE_NODES)
+from servo_sim.cli.experiment import (cpu_affinity, ExperimentError, pin_process, pin_processes,
+                                      Runner, SIDE_NODES)
 from servo_sim.params import RECORDER
 from servo_sim.presets import load, run_nodes
 
@@ -126,6 +126,15 @@ def test_pin_process_with_a_cpu_that_is_gone_leaves_the_process_as_it_was():
     proc = _child()
     pin_process(proc.pid, {max(allowed) + 1000})
     assert _thread_cpus(proc) == [allowed] * 5
+
+
+def test_pin_processes_pins_the_named_processes_of_the_plan_only():
+    allowed = sorted(os.sched_getaffinity(0))
+    pinned, left = _child(), _child()
+    plan = {'pinned': {allowed[-1]}, 'not_running': {allowed[0]}}
+    pin_processes({'pinned': pinned.pid, 'left': left.pid}, plan)
+    assert _thread_cpus(pinned) == [[allowed[-1]]] * 5
+    assert _thread_cpus(left) == [allowed] * 5
 
 
 def test_pin_process_of_a_process_that_is_gone_does_nothing():
