@@ -281,8 +281,10 @@ def test_realtime_mode_reports_deadlines_and_latency(ros_env, tmp_path):
     assert diags[-1].status[0].message == 'finished'
     assert int(float(values['tick'])) == 2000
     assert int(float(values['deadline_misses'])) >= 0
-    period = float(values['period_p50_us'])
-    assert 500.0 < period < 2000.0  # 1 kHz: the median period is about 1000 us
+    period = [float(values[f'period_{q}_us']) for q in ('p50', 'p99', 'max')]
+    # 1 kHz: the median period is a period or less (late periods are caught up back to back,
+    # so a VM stall lowers the median: 153 us was seen once), and the quantiles are ordered
+    assert 0.0 < period[0] < 2000.0 and period[0] <= period[1] <= period[2], period
     latency = float(values['latency_p50_us'])
     assert 0.0 < latency < 100_000.0
     assert counts['joint_states'] == 2001  # the plant published every tick; none lost
