@@ -1,17 +1,21 @@
 """``replay`` node: publish a recorded bag's messages again, with their recorded timing.
 
     replay BAG_DIR [--rate R] [--topics T ...] [--loop] [--clock] [--remap FROM:=TO ...]
-           [--wait-for-subscribers N] [--wait-timeout S] [--ros-args ...]
+           [--wait-for-subscribers N] [--wait-timeout S] [--start-paused] [--ros-args ...]
 
 * Payloads are the recorded CDR bytes, published raw (byte-identical); each publisher has
   the message class named by the bag (``pkg/msg/Type`` -> ``pkg.msg.Type``) and the QoS the
   recording's publishers offered (metadata ``offered_qos_profiles``), else the loop QoS.
+  A reliable keep-last publisher keeps the whole topic in its history (depth >= the topic's
+  message count, at most MAX_HISTORY): a subscriber that falls behind or matches late is
+  repaired from it instead of losing the oldest messages.
   Between processes Fast DDS pads a payload to a multiple of 4 bytes (RTPS alignment), so a
   recorded payload of another length arrives with up to 3 zero bytes appended.
 * Timing: message i is due at ``t0 + (log_i - log_0) / R`` on the monotonic clock (``t0`` =
   when playing starts).  The main thread sleeps until each due time and publishes late
-  messages at once (the schedule catches up; it never drifts).  The node has no callbacks,
-  so nothing spins.  ``--loop`` restarts the schedule right after the last message.
+  messages at once (the schedule catches up; it never drifts).  The node has no callbacks
+  but ``~/resume``, so without ``--start-paused`` nothing spins.  ``--loop`` restarts the
+  schedule right after the last message.
 * Topics: every recorded topic with messages except ``/clock`` and ``/parameter_events``
   (``--topics`` selects exactly the named ones; names with or without the leading ``/``).
   Recorded names are published relative to the node namespace (``-r __ns:=/x`` moves
@@ -21,7 +25,13 @@
   time (of the whole bag, before that time's messages); the recorded ``/clock`` is then
   never republished.
 * ``--wait-for-subscribers N`` polls ``get_subscription_count()`` (matched subscriptions)
-  of every publisher, /clock included, before the first message.  At the end replay waits
+  of every publisher, /clock included, before the first message.  That count is the
+  writer's side of discovery only: a subscriber whose own side matches later misses the
+  first messages (volatile) or, past the writer's history depth, the oldest ones.
+  ``--start-paused`` is exact: after that wait replay serves ``~/resume``
+  (std_srvs/srv/Trigger, from a thread of its own) and plays once it is called, so a
+  subscriber that sees its publisher matched (``get_publisher_count()``) calls it.  At the
+  end replay waits
   (at most ACK_TIMEOUT_S) until reliable subscribers acknowledged everything: destroying a
   publisher drops undelivered samples.
 * The bag is read once before anything is published: a missing, foreign, corrupt or empty
@@ -39,6 +49,7 @@ import argparse
 import importlib
 import math
 import sys
+import threading
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -47,11 +58,12 @@ from typing import Any
 
 import rclpy
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
 from rosgraph_msgs.msg import Clock
+from std_srvs.srv import Trigger
 
 from servo_sim.bag.metadata import TopicInfo
 from servo_sim.bag.qos import QosProfile, parse_qos_profiles
@@ -72,6 +84,8 @@ MATCH_POLL_S = 0.01
 NS_PER_S = 1_000_000_000
 #: Longest wait [s] at the end for reliable subscribers to acknowledge the last messages.
 ACK_TIMEOUT_S = 5.0
+#: Deepest publisher history [messages] replay gives a reliable keep-last topic.
+MAX_HISTORY = 100_000
 
 
 class ReplayError(ServoSimError):
@@ -102,6 +116,7 @@ class ReplayPlan:
     clock_qos: QosProfile | None = None
     loop: bool = False
     messages: int = 0
+    times: int = 0
     first_ns: int = 0
     last_ns: int = 0
     warnings: list[str] = field(default_factory=list)
@@ -215,9 +230,12 @@ def plan_replay(reader: BagReader, *, topics: Sequence[str] | None = None,
     plan = ReplayPlan(path=reader.path, topics=chosen, rate=rate, clock=clock, loop=loop,
                       clock_qos=offered_qos(clock_info.offered_qos_profiles)
                       if clock_info is not None else None, warnings=warnings)
-    first = last = None
-    count = 0
+    first = last = seen = None
+    count = times = 0
     for message in reader.messages(plan.read_topics):
+        if message.log_time_ns != seen:
+            seen = message.log_time_ns
+            times += 1  # distinct log times (--clock reads every topic)
         if message.topic not in chosen:
             continue
         count += 1
@@ -228,7 +246,7 @@ def plan_replay(reader: BagReader, *, topics: Sequence[str] | None = None,
         what = 'unfinished MCAP file holds' if not reader.complete else 'bag has'
         raise ReplayError(f'{reader.path}: {what} no messages to replay on '
                           f'{", ".join(chosen) or "any topic"}')
-    plan.messages, plan.first_ns, plan.last_ns = count, first, last
+    plan.messages, plan.times, plan.first_ns, plan.last_ns = count, times, first, last
     return plan
 
 
@@ -247,10 +265,20 @@ class Schedule:
 
 # --- the node ------------------------------------------------------------------------------
 
-def rclpy_qos(profile: QosProfile | None) -> Any:
-    """rclpy QoSProfile of a recorded offered profile (None: the loop QoS)."""
+def rclpy_qos(profile: QosProfile | None, *, keep: int = 0) -> Any:
+    """rclpy QoSProfile of a recorded offered profile (None: the loop QoS); a reliable
+    keep-last history is made at least ``keep`` deep (at most MAX_HISTORY) [messages]."""
+    qos = _offered_rclpy_qos(profile)
+    if (qos.history == HistoryPolicy.KEEP_LAST and qos.reliability == ReliabilityPolicy.RELIABLE
+            and qos.depth < keep):
+        qos.depth = max(qos.depth, min(keep, MAX_HISTORY))
+    return qos
+
+
+def _offered_rclpy_qos(profile: QosProfile | None) -> Any:
     if profile is None:
-        return LOOP_QOS
+        return QoSProfile(history=LOOP_QOS.history, depth=LOOP_QOS.depth,
+                          reliability=LOOP_QOS.reliability, durability=LOOP_QOS.durability)
 
     def policy(enum: Any, name: str, fallback: Any) -> Any:
         value = enum.__members__.get(name.upper(), enum.UNKNOWN)  # rclpy lacks manual_by_node
@@ -276,7 +304,7 @@ class ReplayNode(Node):
 
     def __init__(self, plan: ReplayPlan, reader: BagReader, node_name: str = 'replay',
                  **kwargs: Any) -> None:
-        # No parameter services: the node never spins, so they could not answer.
+        # No parameter services: the node spins only with --start-paused.
         kwargs.setdefault('start_parameter_services', False)
         super().__init__(node_name, **kwargs)
         self.plan = plan
@@ -285,13 +313,16 @@ class ReplayNode(Node):
         self.loops = 0
         self.started = time.monotonic()
         self.played_s: float | None = None
+        self._spinner: SingleThreadedExecutor | None = None
+        self._spin_thread: threading.Thread | None = None
         self.pubs = {name: self.create_publisher(message_class(topic.msgtype),
-                                                 topic.publish_as, rclpy_qos(topic.qos))
+                                                 topic.publish_as,
+                                                 rclpy_qos(topic.qos, keep=topic.count))
                      for name, topic in plan.topics.items()}
         self.clock_pub = None
         if plan.clock:
             self.clock_pub = self.create_publisher(Clock, CLOCK_TOPIC,
-                                                   rclpy_qos(plan.clock_qos))
+                                                   rclpy_qos(plan.clock_qos, keep=plan.times))
 
     def _check_ok(self) -> None:
         if not self.context.ok():
@@ -326,6 +357,45 @@ class ReplayNode(Node):
                                   f'subscriber(s) on {name} (matched {have})')
             time.sleep(MATCH_POLL_S)
             self._check_ok()
+
+    def wait_for_resume(self) -> None:
+        """Serve ``~/resume`` (std_srvs/srv/Trigger) and return once it is called.
+
+        A thread of its own spins the node from then on (the main thread sleeps between
+        messages), so later calls are answered too: success False, "already playing".
+        """
+        resumed = threading.Event()
+
+        def resume(request: Any, response: Any) -> Any:
+            response.success = not resumed.is_set()
+            response.message = 'playing' if response.success else 'already playing'
+            resumed.set()
+            return response
+        service = self.create_service(Trigger, '~/resume', resume)
+        self._spinner = SingleThreadedExecutor(context=self.context)
+        self._spinner.add_node(self)
+        self._spin_thread = threading.Thread(target=self._serve, args=(self._spinner,),
+                                             name='replay-resume', daemon=True)
+        self._spin_thread.start()
+        print(f'replay: paused; call {self.resolve_service_name(service.srv_name)} '
+              f'(std_srvs/srv/Trigger) to play', flush=True)
+        while not resumed.wait(MAX_SLEEP_S):
+            self._check_ok()
+
+    @staticmethod
+    def _serve(executor: SingleThreadedExecutor) -> None:
+        try:
+            executor.spin()
+        except ExternalShutdownException:
+            pass  # Ctrl-C/SIGTERM: the main thread ends the replay
+
+    def destroy_node(self) -> None:
+        """Stop the ``~/resume`` thread (if any), then destroy the node."""
+        if self._spinner is not None:
+            self._spinner.shutdown(timeout_sec=MAX_SLEEP_S)
+            self._spin_thread.join(MAX_SLEEP_S)
+            self._spinner = None
+        super().destroy_node()
 
     def play_once(self) -> int:
         """Publish the selected messages once, on schedule; return how many were published."""
@@ -415,6 +485,8 @@ def parser() -> argparse.ArgumentParser:
                    'subscriptions (default 0: start at once)')
     p.add_argument('--wait-timeout', type=float, default=0.0, metavar='S',
                    help='give up waiting for subscribers after S s (default 0: no limit)')
+    p.add_argument('--start-paused', action='store_true', help='before playing, wait '
+                   'until ~/resume (std_srvs/srv/Trigger) is called')
     return p
 
 
@@ -477,6 +549,8 @@ def _replay(plan: ReplayPlan, reader: BagReader, ros_argv: list[str],
     try:
         node = ReplayNode(plan, reader)
         node.wait_for_subscribers(options.wait_for_subscribers, options.wait_timeout)
+        if options.start_paused:
+            node.wait_for_resume()
         node.started = time.monotonic()
         node.run()
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -1,8 +1,11 @@
 """``replay``: recorded timing, byte-identical payloads, topic selection, loop, /clock, the
 controller-regression use case, foreign bags and one-line errors for broken bags.
 
-Real processes; discovery is awaited through matched endpoint counts (``replay
---wait-for-subscribers``, a subscription's publisher count), never with fixed sleeps.  Every
+Real processes; discovery is awaited through matched endpoint counts, never with fixed
+sleeps.  Replay starts paused (``--start-paused``); the test calls its ``~/resume`` once each
+subscription counts its publisher (its own side of discovery: ``--wait-for-subscribers``
+sees only the writer's side, and a volatile subscriber matched later than that misses the
+first messages).  Every
 test also pushes its graph into a namespace of its own (``/clock`` remapped into it), so a
 concurrent run that happens to share the ROS domain cannot inject messages.
 """
@@ -26,6 +29,8 @@ import rclpy
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
 
 from servo_sim.bag import BagReader, message_definition
 from servo_sim.bag.qos import QosProfile
@@ -33,8 +38,8 @@ from servo_sim.bag.trace import embedded_config
 from servo_sim.core.blocks import PController
 from servo_sim.core.cdr import decode_clock, decode_joint_state
 from servo_sim.nodes.replay import (message_class, offered_qos, parse_remaps, plan_replay,
-                                    publish_name, ReplayError, rclpy_qos, Schedule,
-                                    select_topics, split_ros_args)
+                                    publish_name, MAX_HISTORY, ReplayError, rclpy_qos,
+                                    Schedule, select_topics, split_ros_args)
 from servo_sim.params import P_CONTROLLER
 
 from graph_support import exe, run_experiment
@@ -45,7 +50,11 @@ LOOP = ('/clock', '/joint_states', '/motor_state', '/reference', '/measured_join
 COLLECT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100_000,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+READY_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TIMEOUT_S = 30.0
+#: Wait for a service answer [s] before the call is repeated.
+RETRY_S = 2.0
 
 
 def on_wire(data: bytes) -> bytes:
@@ -68,6 +77,8 @@ class Collector:
     """Test-side rclpy node (own context): raw subscriptions, arrival time of every message."""
 
     def __init__(self, topics: dict[str, str], prefix: str = '') -> None:
+        self.prefix = prefix
+        self.resume_calls = 0
         self.context = Context()
         rclpy.init(args=[], context=self.context)
         self.node = rclpy.create_node('replay_test_collector', context=self.context)
@@ -95,6 +106,48 @@ class Collector:
             if proc is not None and proc.poll() not in (None, 0):
                 pytest.fail(f'replay exited {proc.returncode}: {proc.stderr.read()}')
             self.executor.spin_once(timeout_sec=0.05)
+
+    def resume(self, proc: subprocess.Popen, topics: Iterable[str] | None = None, *,
+               ready: str | None = None) -> None:
+        """Call ``proc``'s (a ``replay --start-paused``) ``~/resume`` once every subscription
+        of ``topics`` (default: all) counts its publisher and, with ``ready``, once that
+        transient-local Bool topic (a recorder's ``~/ready``) said True."""
+        subs = [self.subs[t] for t in (self.subs if topics is None else topics)]
+        said: list[bool] = []
+        if ready is not None:
+            self.node.create_subscription(Bool, self.prefix + ready,
+                                          lambda m: said.append(m.data), READY_QOS)
+        self.spin_until(lambda: all(s.get_publisher_count() >= 1 for s in subs)
+                        and (ready is None or True in said), 'matched publishers', proc)
+        assert not any(self.got.values()), 'replay published while paused'
+        answer, calls = self.call_resume(proc)
+        self.resume_calls = calls
+        # a retried call (first answer lost) finds replay playing already
+        assert (answer.success, answer.message) == ((True, 'playing') if calls == 1 else
+                                                    (False, 'already playing'))
+
+    def call_resume(self, proc: subprocess.Popen) -> tuple[Trigger.Response, int]:
+        """Call ``~/resume`` of ``proc`` (a replay in this namespace): (its answer, calls).
+
+        A call is repeated after RETRY_S without an answer: rmw_fastrtps drops a response
+        whose reader the service has not matched within 100 ms (a busy CPU).
+        """
+        client = self.node.create_client(Trigger, self.prefix + '/replay/resume')
+        try:
+            self.spin_until(client.service_is_ready, 'replay/resume', proc)
+            deadline = time.monotonic() + TIMEOUT_S
+            for calls in range(1, 100):
+                future = client.call_async(Trigger.Request())
+                retry = min(time.monotonic() + RETRY_S, deadline)
+                self.spin_until(lambda: future.done() or time.monotonic() > retry,
+                                'the resume answer', proc)
+                if future.done():
+                    return future.result(), calls
+                client.remove_pending_request(future)
+                assert time.monotonic() < deadline, 'no answer from replay/resume'
+            raise AssertionError('no answer from replay/resume')
+        finally:
+            self.node.destroy_client(client)
 
     def close(self) -> None:
         """Destroy the node and shut its context down."""
@@ -180,8 +233,8 @@ def test_replay_reproduces_the_recording(recorded, ros_env, ns, tmp_path, collec
     recorder = _start([exe('recorder'), *in_ns(ns), '--ros-args', '-p', f'output:={again}',
                        '-p', f'stop_after_ticks:={ticks}'], ros_env)
     try:
-        proc = _replay(recorded, ['--rate', str(rate), '--clock',
-                                  '--wait-for-subscribers', '2'], ros_env, ns)
+        proc = _replay(recorded, ['--rate', str(rate), '--clock', '--start-paused'], ros_env, ns)
+        collector.resume(proc, ready='/recorder/ready')
         collector.spin_until(lambda: all(len(collector.got[t]) == len(bag[t])
                                          for t in replayed)
                              and len(collector.got['/clock']) == ticks, 'all messages', proc)
@@ -189,9 +242,11 @@ def test_replay_reproduces_the_recording(recorded, ros_env, ns, tmp_path, collec
         assert recorder.wait(timeout=TIMEOUT_S) == 0, recorder.stderr.read()
     finally:
         _stop(recorder)
-    assert err == ''
+    # (a lost resume answer leaves rclpy's "failed to send response (timeout)" warning)
+    assert err == '' if collector.resume_calls == 1 else 'failed to send response' in err
     total = sum(len(bag[t]) for t in replayed)
     assert f'published {total} messages of {len(replayed)} topic(s)' in out
+    assert f'paused; call {ns}/replay/resume (std_srvs/srv/Trigger) to play' in out
     for topic in replayed:                                   # byte-identical, same order
         assert collector.data(topic) == [on_wire(d) for _, d in bag[topic]], topic
     for topic in LOOP:                                       # (no padding on loop topics)
@@ -224,7 +279,8 @@ def test_timing_follows_the_recording(recorded, ros_env, ns, collector_factory):
     logged = [t for t, _ in _messages(recorded, ['/joint_states'])['/joint_states']]
     collector = collector_factory({'/joint_states': 'sensor_msgs/msg/JointState'})
     proc = _replay(recorded, ['--topics', 'joint_states', '--rate', str(rate),
-                              '--wait-for-subscribers', '1'], ros_env, ns)
+                              '--wait-for-subscribers', '1', '--start-paused'], ros_env, ns)
+    collector.resume(proc)
     collector.spin_until(lambda: len(collector.got['/joint_states']) == len(logged),
                          'joint_states', proc)
     out, _ = _finish(proc)
@@ -248,6 +304,9 @@ def test_recorded_inputs_drive_a_new_controller(recorded, ros_env, ns, collector
     try:
         sub = collector.subs['/controller_command']
         collector.spin_until(lambda: sub.get_publisher_count() >= 1, 'p_controller')
+        # p_controller's own side of discovery is not visible here: if its (transient-local)
+        # subscriptions match after the first messages, replay's history (the whole topic)
+        # repairs them
         proc = _replay(recorded, ['--topics', 'reference', '/measured_joint_states',
                                   '--rate', '5', '--wait-for-subscribers', '1'], ros_env, ns)
         ticks = len(bag['/reference'])
@@ -279,10 +338,10 @@ def test_topic_selection_and_clock(recorded, ros_env, ns, collector_factory):
     collector = collector_factory({'/reference': 'sensor_msgs/msg/JointState',
                                    '/joint_states': 'sensor_msgs/msg/JointState',
                                    '/clock': 'rosgraph_msgs/msg/Clock'})
-    # /joint_states is subscribed but not selected: with --wait-for-subscribers the replay
-    # starts once /reference and /clock matched the collector.
+    # /joint_states is subscribed but not selected: nobody publishes it
     proc = _replay(recorded, ['--topics', 'reference', '--clock', '--rate', '10',
-                              '--wait-for-subscribers', '1'], ros_env, ns)
+                              '--start-paused'], ros_env, ns)
+    collector.resume(proc, ['/reference', '/clock'])
     times = sorted({t for msgs in bag.values() for t, _ in msgs})
     collector.spin_until(lambda: len(collector.got['/reference']) == len(bag['/reference'])
                          and len(collector.got['/clock']) == len(times), 'reference', proc)
@@ -298,8 +357,11 @@ def test_loop_plays_again_until_interrupted(recorded, ros_env, ns, collector_fac
     recorded_ref = [d for _, d in _messages(recorded, ['/reference'])['/reference']]
     collector = collector_factory({'/reference': 'sensor_msgs/msg/JointState'})
     proc = _replay(recorded, ['--topics', '/reference', '--loop', '--rate', '20',
-                              '--wait-for-subscribers', '1'], ros_env, ns)
+                              '--start-paused'], ros_env, ns)
     try:
+        collector.resume(proc)
+        again, _ = collector.call_resume(proc)               # answered while it plays
+        assert (again.success, again.message) == (False, 'already playing')
         collector.spin_until(lambda: len(collector.got['/reference'])
                              >= 2 * len(recorded_ref) + 10, 'two passes', proc)
     finally:
@@ -392,8 +454,9 @@ def test_unfinished_bag_replays_what_it_holds(recorded, ros_env, ns, tmp_path,
         held = [m.data for m in reader.messages(['/joint_states'])]
     assert 0 < len(held) < 1001
     collector = collector_factory({'/joint_states': 'sensor_msgs/msg/JointState'})
-    proc = _replay(cut, ['--topics', 'joint_states', '--rate', '10',
-                         '--wait-for-subscribers', '1'], ros_env, ns)
+    proc = _replay(cut, ['--topics', 'joint_states', '--rate', '10', '--start-paused'],
+                   ros_env, ns)
+    collector.resume(proc)
     collector.spin_until(lambda: len(collector.got['/joint_states']) == len(held), 'prefix',
                          proc)
     _, err = _finish(proc)
@@ -424,7 +487,8 @@ def test_foreign_mcap_ros2_bag_replays(ros_env, ns, tmp_path, collector_factory)
     collector = collector_factory({'/wrist/joint_states': 'sensor_msgs/msg/JointState',
                                    '/note': 'std_msgs/msg/String'})
     proc = _replay(path, ['--rate', '4', '--remap', 'elbow/joint_states:=wrist/joint_states',
-                          '--wait-for-subscribers', '1'], ros_env, ns)
+                          '--start-paused'], ros_env, ns)
+    collector.resume(proc)
     collector.spin_until(lambda: len(collector.got['/wrist/joint_states']) == 100
                          and len(collector.got['/note']) == 10, 'foreign', proc)
     _finish(proc)
@@ -441,8 +505,9 @@ def test_namespace_and_ros_remap(recorded, ros_env, ns, collector_factory):
     collector = collector_factory({'/reference': 'sensor_msgs/msg/JointState',
                                    '/measured': 'sensor_msgs/msg/JointState'})
     proc = _replay(recorded, ['--topics', 'reference', 'measured_joint_states', '--rate',
-                              '10', '--wait-for-subscribers', '1', '--ros-args', '-r',
-                              f'__ns:={ns}', '-r', 'measured_joint_states:=measured'], ros_env)
+                              '10', '--start-paused', '--ros-args', '-r', f'__ns:={ns}', '-r',
+                              'measured_joint_states:=measured'], ros_env)
+    collector.resume(proc)
     collector.spin_until(lambda: len(collector.got['/reference']) == n
                          and len(collector.got['/measured']) == n, 'namespaced', proc)
     _finish(proc)
@@ -479,6 +544,14 @@ def test_helpers(recorded):
     assert qos.lifespan.nanoseconds == 5 * 10**8
     assert rclpy_qos(QosProfile(liveliness='manual_by_node')).liveliness == \
         rclpy_qos(None).liveliness                            # not in rclpy: the loop QoS
+    # reliable keep-last: history deep enough for the whole topic, up to MAX_HISTORY
+    assert [rclpy_qos(None, keep=n).depth for n in (10, 1001, 10**9)] == [1000, 1001,
+                                                                          MAX_HISTORY]
+    assert rclpy_qos(QosProfile(depth=2000), keep=1001).depth == 2000
+    assert rclpy_qos(QosProfile(reliability='best_effort', depth=7), keep=1001).depth == 7
+    assert rclpy_qos(QosProfile(history='keep_all', depth=0), keep=1001).history == \
+        HistoryPolicy.KEEP_ALL
+    assert rclpy_qos(None).depth == 1000                     # the shared LOOP_QOS unchanged
     assert split_ros_args(['b', '--remap', 'a:=b', '--ros-args', '-r', 'x:=y', '--', '--loop',
                            '--ros-args', '-p', 'p:=1']) == (
         ['b', '--remap', 'a:=b', '--loop'],
