@@ -25,15 +25,13 @@
   time (of the whole bag, before that time's messages); the recorded ``/clock`` is then
   never republished.
 * ``--wait-for-subscribers N`` polls ``get_subscription_count()`` (matched subscriptions)
-  of every publisher, /clock included, before the first message.  That count is the
-  writer's side of discovery only: a subscriber whose own side matches later misses the
-  first messages (volatile) or, past the writer's history depth, the oldest ones.
-  ``--start-paused`` is exact: after that wait replay serves ``~/resume``
-  (std_srvs/srv/Trigger, from a thread of its own) and plays once it is called, so a
-  subscriber that sees its publisher matched (``get_publisher_count()``) calls it.  At the
-  end replay waits
-  (at most ACK_TIMEOUT_S) until reliable subscribers acknowledged everything: destroying a
-  publisher drops undelivered samples.
+  of every publisher, /clock included, before the first message.  That is the writer's side
+  of discovery only; a volatile subscriber whose own side matches later misses the first
+  messages.  ``--start-paused`` then serves ``~/resume`` (std_srvs/srv/Trigger, from a
+  thread of its own) and plays once it is called, by a subscriber that sees its publisher
+  matched (``get_publisher_count()``).  At the end replay waits (at most ACK_TIMEOUT_S)
+  until reliable subscribers acknowledged everything: destroying a publisher drops
+  undelivered samples.
 * The bag is read once before anything is published: a missing, foreign, corrupt or empty
   bag exits 1 with one line on stderr naming the file.  An unfinished file (a killed
   recorder) replays the messages it holds after a one-line warning.

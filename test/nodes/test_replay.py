@@ -2,12 +2,12 @@
 controller-regression use case, foreign bags and one-line errors for broken bags.
 
 Real processes; discovery is awaited through matched endpoint counts, never with fixed
-sleeps.  Replay starts paused (``--start-paused``); the test calls its ``~/resume`` once each
-subscription counts its publisher (its own side of discovery: ``--wait-for-subscribers``
-sees only the writer's side, and a volatile subscriber matched later than that misses the
-first messages).  Every
-test also pushes its graph into a namespace of its own (``/clock`` remapped into it), so a
-concurrent run that happens to share the ROS domain cannot inject messages.
+sleeps.  Discovery has two sides, and a volatile subscriber misses every message sent before
+both matched: replay waits for its publishers' side (``--wait-for-subscribers``), then pauses
+(``--start-paused``) until the test calls ``~/resume`` once each subscription counts its
+publisher (:meth:`Collector.resume`).  Every test also pushes its graph into a namespace of
+its own (``/clock`` remapped into it), so a concurrent run that happens to share the ROS
+domain cannot inject messages.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from std_srvs.srv import Trigger
 
 from servo_sim.bag import BagReader, message_definition
 from servo_sim.bag.qos import QosProfile
-from servo_sim.bag.trace import embedded_config
+from servo_sim.bag.trace import embedded_config, tick_summary
 from servo_sim.core.blocks import PController
 from servo_sim.core.cdr import decode_clock, decode_joint_state
 from servo_sim.nodes.replay import (message_class, offered_qos, parse_remaps, plan_replay,
@@ -198,6 +198,13 @@ def _start(args: list[str], env: dict[str, str]) -> subprocess.Popen:
                             text=True)
 
 
+def paused(subscribers: int = 1) -> list[str]:
+    """Replay options for an exact start: wait until each publisher matched ``subscribers``
+    (the writer's side of discovery), then pause until :meth:`Collector.resume` (the
+    subscribers' side)."""
+    return ['--wait-for-subscribers', str(subscribers), '--start-paused']
+
+
 def _replay(bag: Path, args: list[str], env: dict[str, str], ns: str = '') -> subprocess.Popen:
     return _start([exe('replay'), str(bag), *args, *(in_ns(ns) if ns else [])], env)
 
@@ -233,13 +240,19 @@ def test_replay_reproduces_the_recording(recorded, ros_env, ns, tmp_path, collec
     recorder = _start([exe('recorder'), *in_ns(ns), '--ros-args', '-p', f'output:={again}',
                        '-p', f'stop_after_ticks:={ticks}'], ros_env)
     try:
-        proc = _replay(recorded, ['--rate', str(rate), '--clock', '--start-paused'], ros_env, ns)
+        proc = _replay(recorded, ['--rate', str(rate), '--clock', *paused(2)], ros_env, ns)
         collector.resume(proc, ready='/recorder/ready')
         collector.spin_until(lambda: all(len(collector.got[t]) == len(bag[t])
                                          for t in replayed)
                              and len(collector.got['/clock']) == ticks, 'all messages', proc)
         out, err = _finish(proc)
-        assert recorder.wait(timeout=TIMEOUT_S) == 0, recorder.stderr.read()
+        try:
+            recorder.wait(timeout=TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            _stop(recorder)                                  # closes the bag: what is in it?
+            pytest.fail(f'the recorder did not see {ticks} ticks: '
+                        f'{tick_summary(again, ts_ns=10**6)}; {recorder.stderr.read()}')
+        assert recorder.returncode == 0, recorder.stderr.read()
     finally:
         _stop(recorder)
     # (a lost resume answer leaves rclpy's "failed to send response (timeout)" warning)
@@ -279,7 +292,7 @@ def test_timing_follows_the_recording(recorded, ros_env, ns, collector_factory):
     logged = [t for t, _ in _messages(recorded, ['/joint_states'])['/joint_states']]
     collector = collector_factory({'/joint_states': 'sensor_msgs/msg/JointState'})
     proc = _replay(recorded, ['--topics', 'joint_states', '--rate', str(rate),
-                              '--wait-for-subscribers', '1', '--start-paused'], ros_env, ns)
+                              *paused()], ros_env, ns)
     collector.resume(proc)
     collector.spin_until(lambda: len(collector.got['/joint_states']) == len(logged),
                          'joint_states', proc)
@@ -340,7 +353,7 @@ def test_topic_selection_and_clock(recorded, ros_env, ns, collector_factory):
                                    '/clock': 'rosgraph_msgs/msg/Clock'})
     # /joint_states is subscribed but not selected: nobody publishes it
     proc = _replay(recorded, ['--topics', 'reference', '--clock', '--rate', '10',
-                              '--start-paused'], ros_env, ns)
+                              *paused()], ros_env, ns)
     collector.resume(proc, ['/reference', '/clock'])
     times = sorted({t for msgs in bag.values() for t, _ in msgs})
     collector.spin_until(lambda: len(collector.got['/reference']) == len(bag['/reference'])
@@ -357,7 +370,7 @@ def test_loop_plays_again_until_interrupted(recorded, ros_env, ns, collector_fac
     recorded_ref = [d for _, d in _messages(recorded, ['/reference'])['/reference']]
     collector = collector_factory({'/reference': 'sensor_msgs/msg/JointState'})
     proc = _replay(recorded, ['--topics', '/reference', '--loop', '--rate', '20',
-                              '--start-paused'], ros_env, ns)
+                              *paused()], ros_env, ns)
     try:
         collector.resume(proc)
         again, _ = collector.call_resume(proc)               # answered while it plays
@@ -454,7 +467,7 @@ def test_unfinished_bag_replays_what_it_holds(recorded, ros_env, ns, tmp_path,
         held = [m.data for m in reader.messages(['/joint_states'])]
     assert 0 < len(held) < 1001
     collector = collector_factory({'/joint_states': 'sensor_msgs/msg/JointState'})
-    proc = _replay(cut, ['--topics', 'joint_states', '--rate', '10', '--start-paused'],
+    proc = _replay(cut, ['--topics', 'joint_states', '--rate', '10', *paused()],
                    ros_env, ns)
     collector.resume(proc)
     collector.spin_until(lambda: len(collector.got['/joint_states']) == len(held), 'prefix',
@@ -487,7 +500,7 @@ def test_foreign_mcap_ros2_bag_replays(ros_env, ns, tmp_path, collector_factory)
     collector = collector_factory({'/wrist/joint_states': 'sensor_msgs/msg/JointState',
                                    '/note': 'std_msgs/msg/String'})
     proc = _replay(path, ['--rate', '4', '--remap', 'elbow/joint_states:=wrist/joint_states',
-                          '--start-paused'], ros_env, ns)
+                          *paused()], ros_env, ns)
     collector.resume(proc)
     collector.spin_until(lambda: len(collector.got['/wrist/joint_states']) == 100
                          and len(collector.got['/note']) == 10, 'foreign', proc)
@@ -505,7 +518,7 @@ def test_namespace_and_ros_remap(recorded, ros_env, ns, collector_factory):
     collector = collector_factory({'/reference': 'sensor_msgs/msg/JointState',
                                    '/measured': 'sensor_msgs/msg/JointState'})
     proc = _replay(recorded, ['--topics', 'reference', 'measured_joint_states', '--rate',
-                              '10', '--start-paused', '--ros-args', '-r', f'__ns:={ns}', '-r',
+                              '10', *paused(), '--ros-args', '-r', f'__ns:={ns}', '-r',
                               'measured_joint_states:=measured'], ros_env)
     collector.resume(proc)
     collector.spin_until(lambda: len(collector.got['/reference']) == n
