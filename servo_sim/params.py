@@ -247,7 +247,7 @@ _RECORDER = (
     Param('compression', str, 'zstd', '', 'MCAP chunk compression.',
           choices=('zstd', 'lz4', 'none'), read_only=True),
     Param('stop_after_ticks', int, 0, 'ticks', 'Close the bag and exit once every loop topic '
-          'holds this many messages (0: record until Ctrl-C).', low=0, read_only=True),
+          'holds this many distinct ticks (0: record until Ctrl-C).', low=0, read_only=True),
     Param('config_file', str, '', '', 'Parameter file of the run, embedded in the bag.',
           read_only=True),
     Param('preset', str, '', '', 'Preset name, embedded in the bag.', read_only=True),

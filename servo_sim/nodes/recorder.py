@@ -100,7 +100,8 @@ class RecorderNode(Node):
         self._stop_at = self.stop_after or 2 ** 63  # 0 = record until stopped
         self.last_stamp = 0
         self.changes: list[dict[str, Any]] = []
-        self._loop_counts: dict[int, int] = {}
+        self._loop_counts: dict[int, int] = {}  # distinct ticks per loop channel
+        self._newest: dict[int, int] = {}  # newest counted stamp [ns] per loop channel
         self._subs_by_channel: dict[int, Any] = {}
         self._need_publisher: set[int] = set()
         for topic, msg_type, type_name in LOOP_TOPICS:
@@ -157,6 +158,7 @@ class RecorderNode(Node):
         channel = self.writer.add_topic(name, type_name, offered_qos_profiles=[offered])
         if loop:
             self._loop_counts[channel] = 0
+            self._newest[channel] = -1
             callback = partial(self._on_loop, channel)
         elif msg_type is ParameterEvent:
             callback = partial(self._on_parameter_event, channel)
@@ -177,6 +179,10 @@ class RecorderNode(Node):
             return
         if stamp > self.last_stamp:
             self.last_stamp = stamp
+        newest = self._newest
+        if stamp <= newest[channel]:
+            return  # a repeated or older tick (a second graph's copy): recorded, not counted
+        newest[channel] = stamp
         counts = self._loop_counts
         count = counts[channel] = counts[channel] + 1
         if count >= self._stop_at and self.complete():
@@ -209,7 +215,7 @@ class RecorderNode(Node):
                                  'value': parameter_value_to_python(parameter.value)})
 
     def complete(self) -> bool:
-        """True once every published loop topic holds ``stop_after_ticks`` messages.
+        """True once every published loop topic holds ``stop_after_ticks`` distinct ticks.
 
         A loop topic nobody publishes (``/clock`` in real-time mode) does not count.
         """

@@ -419,6 +419,37 @@ def test_message_without_a_usable_stamp_is_dropped_and_recording_goes_on(ros_env
     assert got == [(k * TS_NS, good[k]) for k in range(3)]
 
 
+def test_stop_after_counts_ticks_not_messages(ros_env, tmp_path):
+    """``stop_after_ticks``: a repeated or older stamp (a second graph's copy) is recorded
+    but does not count, so the bag closes at the N-th distinct tick, not the N-th message
+    (callbacks called directly; no DDS publisher, so only this topic counts)."""
+    import rclpy
+
+    from servo_sim.core.cdr import encode_joint_state
+    from servo_sim.nodes.recorder import RecorderNode
+
+    out = tmp_path / 'bag'
+    rclpy.init(args=['--ros-args', '-p', f'output:={out}', '-p', 'stop_after_ticks:=3'])
+    node = None
+    closed_after: list[int] = []
+    try:
+        node = RecorderNode(on_complete=lambda: closed_after.append(sent))
+        channel = next(c for c, sub in node._subs_by_channel.items()
+                       if sub.topic_name == '/joint_states')
+        ticks = (0, 0, 1, 0, 1, 2, 2)
+        for sent, k in enumerate(ticks, start=1):
+            node._on_loop(channel, encode_joint_state(stamp_ns=k * TS_NS, names=('joint1',),
+                                                      position=(0.1 * k,)))
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    assert closed_after == [6]                                # at tick 2, the 6th message
+    with BagReader(out) as reader:
+        got = [m.log_time_ns // TS_NS for m in reader.messages() if m.topic == '/joint_states']
+    assert got == sorted(ticks[:6])                           # the copies are in the bag
+
+
 def _spin_until(executor: Any, node: Any, condition: Callable[[], bool], what: str,
                 timeout: float = START_TIMEOUT_S) -> None:
     """Spin ``executor`` until ``condition()`` holds (checked by a 10 ms timer of ``node``)."""
