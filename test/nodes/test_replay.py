@@ -388,6 +388,18 @@ def test_loop_plays_again_until_interrupted(recorded, ros_env, ns, collector_fac
     assert 'complete pass(es)' in out
 
 
+def test_ctrl_c_while_paused(recorded, ros_env, ns):
+    """--start-paused: Ctrl-C before ~/resume ends replay cleanly, nothing published."""
+    proc = _replay(recorded, ['--start-paused'], ros_env, ns)
+    try:
+        assert proc.stdout.readline().startswith(f'replay: paused; call {ns}/replay/resume')
+    finally:
+        proc.send_signal(signal.SIGINT)
+    out, err = _finish(proc, timeout=10)
+    assert err == ''
+    assert 'published 0 messages' in out and '(0 complete pass(es)' in out
+
+
 # --- 4. broken bags ------------------------------------------------------------------------
 
 def _write_non_ros2(path: Path, *, schema: bool) -> Path:
