@@ -307,7 +307,7 @@ class Ring:
         """Start, connect, run ``ticks`` ticks, stop everything; RuntimeError on failure."""
         import rclpy
 
-        from servo_sim.nodes.runtime import make_executor, Spinner
+        from servo_sim.nodes.runtime import make_executor, release, Spinner
         rclpy.init(args=[])
         nodes: list[Any] = []
         executor = None
@@ -355,10 +355,7 @@ class Ring:
             if watch is not None:
                 watch.stop()
             self._stop()
-            for node in nodes:
-                if executor is not None:
-                    executor.remove_node(node)
-                node.destroy_node()
+            release(executor, nodes)
             rclpy.try_shutdown()
 
     def _check(self) -> None:

@@ -648,7 +648,7 @@ def rcl_timer(period_ns: int, duration_s: float, domains: Domains) -> dict[str, 
     """An rcl wall timer at 1/period on the servo_sim executor: callbacks vs periods."""
     import rclpy
 
-    from servo_sim.nodes.runtime import make_executor, Spinner
+    from servo_sim.nodes.runtime import make_executor, release, Spinner
     with domains.fresh():
         rclpy.init(args=[])
         node = None
@@ -668,10 +668,7 @@ def rcl_timer(period_ns: int, duration_s: float, domains: Domains) -> dict[str, 
             elapsed = time.monotonic_ns() - start
             timer.cancel()
         finally:
-            if node is not None:
-                if executor is not None:
-                    executor.remove_node(node)
-                node.destroy_node()
+            release(executor, [node] if node is not None else [])
             rclpy.try_shutdown()
     expected = elapsed // period_ns
     got = len(stamps)

@@ -295,10 +295,10 @@ class Runner:
     # -- separate processes ------------------------------------------------------------------
     def _run_processes(self, params: Path) -> None:
         import rclpy
-        from servo_sim.nodes.runtime import init
+        from servo_sim.nodes.runtime import init, make_executor, release, Spinner
         logdir = Path(tempfile.mkdtemp(prefix='servo_sim_logs_'))
         self._stop = init([])
-        node = None
+        node = executor = None
         try:
             node = self._monitor_node(rclpy)
             for name in run_nodes():
@@ -309,7 +309,6 @@ class Runner:
                         executable(name) + self._ros_args(params),
                         stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                         preexec_fn=pdeathsig)
-            from servo_sim.nodes.runtime import make_executor, Spinner
             executor = make_executor()
             executor.add_node(node)
             self._spinner = Spinner(executor, node, SLICE_S)
@@ -333,8 +332,7 @@ class Runner:
                                       f'{self._log_tail(RECORDER)}')
         finally:
             self._stop_children()
-            if node is not None:
-                node.destroy_node()
+            release(executor, [node] if node is not None else [])
             rclpy.try_shutdown()
         shutil.rmtree(logdir, ignore_errors=True)
 
@@ -375,10 +373,11 @@ class Runner:
         from servo_sim.nodes.p_controller import PControllerNode
         from servo_sim.nodes.plant import PlantNode
         from servo_sim.nodes.recorder import RecorderNode
+        from servo_sim.nodes.runtime import init, make_executor, release, Spinner
         from servo_sim.nodes.step_reference import StepReferenceNode
-        from servo_sim.nodes.runtime import init
         self._stop = init(self._ros_args(params))
         nodes: list[Any] = []
+        executor = None
         try:
             recorder = RecorderNode(on_complete=self._poke)
             nodes = [recorder] + [cls() for cls in (
@@ -387,7 +386,6 @@ class Runner:
             plant = nodes[1]
             monitor = self._monitor_node(rclpy)
             nodes.append(monitor)
-            from servo_sim.nodes.runtime import make_executor, Spinner
             executor = make_executor()
             for n in nodes:
                 executor.add_node(n)
@@ -401,8 +399,7 @@ class Runner:
         except ServoSimError as err:
             raise ExperimentError(str(err)) from err
         finally:
-            for n in nodes:
-                n.destroy_node()
+            release(executor, nodes)
             rclpy.try_shutdown()
 
     # -- shared ------------------------------------------------------------------------------

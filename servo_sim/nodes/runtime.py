@@ -212,15 +212,32 @@ def call_service(client: Any, request: Any, *, spin: Callable[[Future | None], N
     return future.result()
 
 
+def release(executor: Any, nodes: Iterable[Node]) -> None:
+    """Tear an in-process graph down: shut ``executor`` (None: none) down, destroy ``nodes``.
+
+    The EventsExecutor keeps the DDS endpoints of every node it has spun until it is shut
+    down, even after ``destroy_node`` and ``rclpy.try_shutdown``: in a process that goes on
+    (a test, the benchmark) the graph's publishers, with their transient-local history,
+    would stay in the ROS domain, and a later graph there would receive that history.
+    """
+    if executor is not None:
+        executor.shutdown()
+    for node in nodes:
+        node.destroy_node()
+
+
 def spin(nodes: Iterable[Node], *, until: Callable[[], bool] | None = None,
          executor: Any = None) -> None:
     """Run callbacks of ``nodes`` until shutdown (or ``until()`` is true).
 
-    Checks both between :class:`Spinner` slices (<= 0.1 s apart, also under full load).
+    Checks both between :class:`Spinner` slices (<= 0.1 s apart, also under full load).  An
+    executor made here is shut down at the end (see :func:`release`); the caller destroys
+    the nodes.
     """
     nodes = list(nodes)
     if not nodes:
         return
+    own = executor is None
     executor = executor or make_executor()
     for node in nodes:
         executor.add_node(node)
@@ -229,8 +246,11 @@ def spin(nodes: Iterable[Node], *, until: Callable[[], bool] | None = None,
         while nodes[0].context.ok() and not (until and until()):
             spinner.spin()
     finally:
-        for node in nodes:
-            executor.remove_node(node)
+        if own:
+            release(executor, ())
+        else:
+            for node in nodes:
+                executor.remove_node(node)
 
 
 class StopRequest:

@@ -6,6 +6,7 @@ import re
 import signal
 import subprocess
 import time
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -101,7 +102,7 @@ def test_bad_runtime_parameter_is_refused_and_node_keeps_running(ros_env):
     from rcl_interfaces.srv import GetParameters
 
     from servo_sim.cli.experiment import set_remote_parameter
-    from servo_sim.nodes.runtime import make_executor, Spinner
+    from servo_sim.nodes.runtime import make_executor, release, Spinner
 
     proc = subprocess.Popen([exe('lead_compensator')], env=ros_env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -125,7 +126,7 @@ def test_bad_runtime_parameter_is_refused_and_node_keeps_running(ros_env):
         assert proc.poll() is None
         assert set_remote_parameter(node, '/lead_compensator', 't2', 0.02, spin=spin) == ''
     finally:
-        node.destroy_node()
+        release(executor, [node])
         rclpy.try_shutdown()
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=10)
@@ -297,7 +298,7 @@ def test_realtime_plant_reports_its_end_at_once(ros_env):
     from diagnostic_msgs.msg import DiagnosticArray
 
     from servo_sim.nodes.plant import PlantNode
-    from servo_sim.nodes.runtime import LATEST_QOS, make_executor, Spinner
+    from servo_sim.nodes.runtime import LATEST_QOS, make_executor, release, Spinner
 
     rclpy.init(args=['--ros-args', '-p', 'mode:=realtime', '-p', 'duration:=0.2'])
     plant = PlantNode()
@@ -327,9 +328,60 @@ def test_realtime_plant_reports_its_end_at_once(ros_env):
         assert finished_at[0] - done_at < 0.3
         assert plant.k == 200
     finally:
-        plant.destroy_node()
-        listener.destroy_node()
+        release(executor, [plant, listener])
         rclpy.try_shutdown()
+
+
+def test_a_released_graph_leaves_no_publisher_behind(ros_env):
+    """``runtime.release`` (every in-process teardown: the runner, the benchmark, ``spin``)
+    takes a graph's publishers out of the ROS domain while the process goes on.
+
+    The EventsExecutor keeps them, with their transient-local history, until it is shut down.
+    ``destroy_node`` alone left the plant of this module's real-time test in the pytest
+    process, and a later test's run in the same domain received its 201 ticks.  A node that
+    joins afterwards sees such a publisher: the probe starts after the teardown and looks once
+    it has discovered a sentinel publisher of the plant's own participant (same context).
+    """
+    import rclpy
+    from rclpy.context import Context
+    from std_msgs.msg import Bool
+
+    from servo_sim.nodes.plant import PlantNode
+    from servo_sim.nodes.runtime import make_executor, release, Spinner
+
+    ns = f'/linger_{uuid.uuid4().hex[:8]}'
+    topic = f'{ns}/joint_states'
+    rclpy.init(args=['--ros-args', '-r', f'__ns:={ns}'])
+    probe_context = Context()
+    rclpy.init(args=[], context=probe_context)
+    sentinel = probe = None
+    try:
+        sentinel = rclpy.create_node('linger_sentinel')
+        sentinel.create_publisher(Bool, 'sentinel', 1)
+        plant = PlantNode()
+        executor = make_executor()
+        executor.add_node(plant)
+        spinner = Spinner(executor, plant, 0.01)
+        try:
+            deadline = time.monotonic() + 30
+            spinner.spin()  # the executor has run (unspun, it holds nothing)
+            while sentinel.count_publishers(topic) < 1:
+                assert time.monotonic() < deadline, 'the plant never appeared'
+                spinner.spin()
+        finally:
+            release(executor, [plant])
+        probe = rclpy.create_node('linger_probe', context=probe_context)
+        deadline = time.monotonic() + 30
+        while probe.count_publishers(f'{ns}/sentinel') < 1:
+            assert time.monotonic() < deadline, 'the probe never saw the sentinel'
+            time.sleep(0.01)
+        assert probe.count_publishers(topic) == 0, f'{topic} still has a publisher'
+    finally:
+        for node in (probe, sentinel):
+            if node is not None:
+                node.destroy_node()
+        rclpy.try_shutdown()
+        rclpy.try_shutdown(context=probe_context)
 
 
 def test_two_namespaced_graphs_side_by_side(ros_env, tmp_path):
@@ -356,7 +408,7 @@ def test_bad_message_is_dropped_and_the_node_keeps_running(ros_env):
     from sensor_msgs.msg import JointState
 
     from servo_sim.core.cdr import decode_joint_state, encode_joint_state
-    from servo_sim.nodes.runtime import LOOP_QOS, make_executor
+    from servo_sim.nodes.runtime import LOOP_QOS, make_executor, release
 
     proc = subprocess.Popen([exe('encoder')], env=ros_env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
@@ -385,7 +437,7 @@ def test_bad_message_is_dropped_and_the_node_keeps_running(ros_env):
         assert got[0].stamp_ns == 2 and got[0].position == (0.25,)
         assert proc.poll() is None
     finally:
-        node.destroy_node()
+        release(executor, [node])
         rclpy.try_shutdown()
         proc.send_signal(signal.SIGINT)
         _, stderr = proc.communicate(timeout=10)
