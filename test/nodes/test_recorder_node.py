@@ -478,11 +478,11 @@ def test_ready_waits_for_a_publisher_on_every_loop_topic(stop_after, clock_neede
     from std_msgs.msg import Bool
 
     from servo_sim.nodes.recorder import RecorderNode
-    from servo_sim.nodes.runtime import LOOP_QOS
+    from servo_sim.nodes.runtime import LOOP_QOS, release
 
     rclpy.init(args=['--ros-args', '-p', f'output:={tmp_path / "bag"}', '-p',
                      f'stop_after_ticks:={stop_after}'])
-    recorder = peer = None
+    recorder = peer = executor = None
     try:
         recorder = RecorderNode(on_complete=lambda: None)
         peer = rclpy.create_node('peer')
@@ -508,7 +508,5 @@ def test_ready_waits_for_a_publisher_on_every_loop_topic(stop_after, clock_neede
                                           LOOP_QOS))
         _spin_until(executor, peer, lambda: ready == [True], f'ready after {last} matched')
     finally:
-        for node in (peer, recorder):
-            if node is not None:
-                node.destroy_node()
+        release(executor, [node for node in (peer, recorder) if node is not None])
         rclpy.try_shutdown()

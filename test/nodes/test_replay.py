@@ -40,6 +40,7 @@ from servo_sim.core.cdr import decode_clock, decode_joint_state
 from servo_sim.nodes.replay import (message_class, offered_qos, parse_remaps, plan_replay,
                                     publish_name, MAX_HISTORY, ReplayError, rclpy_qos,
                                     Schedule, select_topics, split_ros_args)
+from servo_sim.nodes.runtime import release
 from servo_sim.params import P_CONTROLLER
 
 from graph_support import exe, run_experiment
@@ -150,10 +151,8 @@ class Collector:
             self.node.destroy_client(client)
 
     def close(self) -> None:
-        """Destroy the node and shut its context down."""
-        self.executor.remove_node(self.node)
-        self.node.destroy_node()
-        self.executor.shutdown()
+        """Shut the executor down, destroy the node, shut its context down."""
+        release(self.executor, [self.node])
         rclpy.try_shutdown(context=self.context)
 
 
