@@ -265,8 +265,10 @@ def test_stalled_node_is_reported(start_runner, tmp_path):
 
 def test_realtime_mode_reports_deadlines_and_latency(ros_env, tmp_path):
     out = tmp_path / 'rt'
+    started = time.monotonic()
     done = run_experiment(['linear', '--out', str(out), '--mode', 'realtime',
                            '--duration', '2'], ros_env)
+    wall_us = (time.monotonic() - started) * 1e6
     assert done.returncode == 0, done.stderr
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.serialization import deserialize_message
@@ -286,8 +288,10 @@ def test_realtime_mode_reports_deadlines_and_latency(ros_env, tmp_path):
     # 1 kHz: the median period is a period or less (late periods are caught up back to back,
     # so a VM stall lowers the median: 153 us was seen once), and the quantiles are ordered
     assert 0.0 < period[0] < 2000.0 and period[0] <= period[1] <= period[2], period
-    latency = float(values['latency_p50_us'])
-    assert 0.0 < latency < 100_000.0
+    # an overloaded CPU lets the nodes fall behind (a p50 of 320 ms was seen once): no
+    # speed bound, but the quantiles are ordered and no latency outlasts the whole run
+    latency = [float(values[f'latency_{q}_us']) for q in ('p50', 'p99', 'max')]
+    assert 0.0 < latency[0] <= latency[1] <= latency[2] < wall_us, (latency, wall_us)
     assert counts['joint_states'] == 2001  # the plant published every tick; none lost
 
 
