@@ -206,8 +206,9 @@ def test_a_graph_that_appears_mid_run_fails_the_run(ros_env, start_runner, tmp_p
         foreign.send_signal(signal.SIGINT)
         foreign.wait(timeout=30)
     assert runner.returncode == 1, stderr
-    assert re.search(r'^experiment: at tick \d+: joint_states has 2 publishers: another '
-                     r'servo graph', stderr, re.MULTILINE), stderr
+    # the first of the foreign plant's topics discovery shows (it varies) is named
+    assert re.search(r'^experiment: at tick \d+: (joint_states|motor_state|/clock) has 2 '
+                     r'publishers: another servo graph', stderr, re.MULTILINE), stderr
     assert not [pid for pid in children if alive(pid)]
 
 
