@@ -8,7 +8,7 @@
   recording's publishers offered (metadata ``offered_qos_profiles``), else the loop QoS.
   A reliable keep-last publisher keeps the whole topic in its history (depth >= the topic's
   message count, at most MAX_HISTORY): a subscriber that falls behind or matches late is
-  repaired from it instead of losing the oldest messages.
+  repaired from it instead of losing the oldest messages (with ``--loop``: one pass).
   Between processes Fast DDS pads a payload to a multiple of 4 bytes (RTPS alignment), so a
   recorded payload of another length arrives with up to 3 zero bytes appended.
 * Timing: message i is due at ``t0 + (log_i - log_0) / R`` on the monotonic clock (``t0`` =

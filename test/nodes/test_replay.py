@@ -368,7 +368,9 @@ def test_topic_selection_and_clock(recorded, ros_env, ns, collector_factory):
 def test_loop_plays_again_until_interrupted(recorded, ros_env, ns, collector_factory):
     recorded_ref = [d for _, d in _messages(recorded, ['/reference'])['/reference']]
     collector = collector_factory({'/reference': 'sensor_msgs/msg/JointState'})
-    proc = _replay(recorded, ['--topics', '/reference', '--loop', '--rate', '20',
+    # rate 5: a pass (1001 messages) takes 0.2 s and replay keeps one pass, so the test node
+    # may lag that long (at rate 20, 50 ms, one message of the 2nd pass was lost once)
+    proc = _replay(recorded, ['--topics', '/reference', '--loop', '--rate', '5',
                               *paused()], ros_env, ns)
     try:
         collector.resume(proc)
