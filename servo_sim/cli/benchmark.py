@@ -668,7 +668,7 @@ def rcl_timer(period_ns: int, duration_s: float, domains: Domains) -> dict[str, 
             elapsed = time.monotonic_ns() - start
             timer.cancel()
         finally:
-            release(executor, [node] if node is not None else [])
+            release(executor, [node])
             rclpy.try_shutdown()
     expected = elapsed // period_ns
     got = len(stamps)

@@ -332,7 +332,7 @@ class Runner:
                                       f'{self._log_tail(RECORDER)}')
         finally:
             self._stop_children()
-            release(executor, [node] if node is not None else [])
+            release(executor, [node])
             rclpy.try_shutdown()
         shutil.rmtree(logdir, ignore_errors=True)
 

@@ -44,6 +44,7 @@ Exit codes: 0 at the end (``--loop``: on Ctrl-C/SIGTERM, also 0); 1 bag or topic
 from __future__ import annotations
 
 import argparse
+import copy
 import importlib
 import math
 import sys
@@ -269,14 +270,14 @@ def rclpy_qos(profile: QosProfile | None, *, keep: int = 0) -> Any:
     qos = _offered_rclpy_qos(profile)
     if (qos.history == HistoryPolicy.KEEP_LAST and qos.reliability == ReliabilityPolicy.RELIABLE
             and qos.depth < keep):
+        qos = copy.copy(qos)  # never change the shared LOOP_QOS
         qos.depth = max(qos.depth, min(keep, MAX_HISTORY))
     return qos
 
 
 def _offered_rclpy_qos(profile: QosProfile | None) -> Any:
     if profile is None:
-        return QoSProfile(history=LOOP_QOS.history, depth=LOOP_QOS.depth,
-                          reliability=LOOP_QOS.reliability, durability=LOOP_QOS.durability)
+        return LOOP_QOS
 
     def policy(enum: Any, name: str, fallback: Any) -> Any:
         value = enum.__members__.get(name.upper(), enum.UNKNOWN)  # rclpy lacks manual_by_node

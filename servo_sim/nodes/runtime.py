@@ -212,8 +212,9 @@ def call_service(client: Any, request: Any, *, spin: Callable[[Future | None], N
     return future.result()
 
 
-def release(executor: Any, nodes: Iterable[Node]) -> None:
-    """Tear an in-process graph down: shut ``executor`` (None: none) down, destroy ``nodes``.
+def release(executor: Any, nodes: Iterable[Node | None]) -> None:
+    """Tear an in-process graph down: shut ``executor`` down, destroy ``nodes`` (None
+    entries, as for a node or executor never made, are skipped).
 
     The EventsExecutor keeps the DDS endpoints of every node it has spun until it is shut
     down, even after ``destroy_node`` and ``rclpy.try_shutdown``: in a process that goes on
@@ -223,7 +224,8 @@ def release(executor: Any, nodes: Iterable[Node]) -> None:
     if executor is not None:
         executor.shutdown()
     for node in nodes:
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
 
 
 def spin(nodes: Iterable[Node], *, until: Callable[[], bool] | None = None,

@@ -508,5 +508,5 @@ def test_ready_waits_for_a_publisher_on_every_loop_topic(stop_after, clock_neede
                                           LOOP_QOS))
         _spin_until(executor, peer, lambda: ready == [True], f'ready after {last} matched')
     finally:
-        release(executor, [node for node in (peer, recorder) if node is not None])
+        release(executor, [peer, recorder])
         rclpy.try_shutdown()

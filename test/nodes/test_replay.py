@@ -137,16 +137,17 @@ class Collector:
         try:
             self.spin_until(client.service_is_ready, 'replay/resume', proc)
             deadline = time.monotonic() + TIMEOUT_S
-            for calls in range(1, 100):
+            calls = 0
+            while True:
+                calls += 1
                 future = client.call_async(Trigger.Request())
-                retry = min(time.monotonic() + RETRY_S, deadline)
+                retry = time.monotonic() + RETRY_S
                 self.spin_until(lambda: future.done() or time.monotonic() > retry,
                                 'the resume answer', proc)
                 if future.done():
                     return future.result(), calls
                 client.remove_pending_request(future)
                 assert time.monotonic() < deadline, 'no answer from replay/resume'
-            raise AssertionError('no answer from replay/resume')
         finally:
             self.node.destroy_client(client)
 
