@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import copy
 import ctypes
+import math
 import os
 import shutil
 import signal
@@ -258,8 +259,10 @@ class Runner:
         self._stop: Any = lambda: False
         self.out = out
         duration = config[EXPERIMENT]['duration'] if duration is None else duration
-        if not duration > 0:
-            raise ExperimentError(f'--duration must be > 0 s, not {duration}')
+        if (isinstance(duration, bool) or not isinstance(duration, (int, float))
+                or not 0 < duration < math.inf):
+            raise ExperimentError(f'--duration must be a finite number > 0 s, not {duration!r}')
+        duration = float(duration)  # the nodes declare it a double: 5 is 5.0 s
         self.config = run_config(config, name=name, out=out, duration=duration, mode=mode)
         self.ts_ns = tick_ns(self.config[PLANT]['rate_hz'])
         self.ticks = duration_ticks(self.config)

@@ -71,6 +71,23 @@ def test_unknown_affinity_is_refused(tmp_path):
         Runner(name=name, config=config, out=tmp_path / 'bag', duration=0.1, affinity='on')
 
 
+def test_an_integer_duration_is_seconds_for_every_node(tmp_path):
+    name, config = load('linear')
+    runner = Runner(name=name, config=config, out=tmp_path / 'bag', duration=2)
+    for node in ('experiment', 'plant'):
+        value = runner.config[node]['duration']
+        assert value.__class__ is float and value == 2.0, node
+    assert runner.ticks == 2000
+
+
+@pytest.mark.parametrize('duration', [0, -1.0, float('inf'), float('nan'), True, '5'])
+def test_a_bad_duration_is_refused(duration, tmp_path):
+    name, config = load('linear')
+    with pytest.raises(ExperimentError, match=f'--duration must be a finite number > 0 s, '
+                                              f'not {duration!r}'):
+        Runner(name=name, config=config, out=tmp_path / 'bag', duration=duration)
+
+
 def test_an_os_without_cpu_affinity_pins_nothing(monkeypatch):
     monkeypatch.delattr('os.sched_getaffinity')
     assert cpu_affinity(run_nodes()) == {}
