@@ -9,9 +9,30 @@ class ParameterError(ServoSimError, ValueError):
     """A parameter value, name or file is invalid; the message names it and what is allowed."""
 
 
+class MessageError(ServoSimError, ValueError):
+    """A message a node cannot use: not valid CDR of its type, or a value it cannot take
+    (e.g. not finite)."""
+
+
+class CdrError(MessageError):
+    """Bytes are not a valid CDR message of the expected type, or a value cannot be encoded."""
+
+
 class BagError(ServoSimError, ValueError):
     """A bag directory or MCAP file cannot be written or read."""
 
 
 class ExperimentError(ServoSimError):
     """An experiment run failed (a node died, the loop stalled, a process did not start)."""
+
+
+class ReplayError(ServoSimError, ValueError):
+    """The bag cannot be replayed as asked (unknown topic, type not installed, no messages)."""
+
+
+class ReportError(ServoSimError):
+    """A bag cannot be read or an output cannot be written (one-line message)."""
+
+
+class ServiceTimeout(ServoSimError, TimeoutError):
+    """A service did not appear, or did not answer, in time."""

@@ -31,7 +31,7 @@ from typing import Any
 
 from servo_sim.core.engine import Trace
 from servo_sim.core.metrics import StepInfo, step_metrics
-from servo_sim.errors import ServoSimError
+from servo_sim.errors import ReportError, ServoSimError
 from servo_sim.params import PLANT
 
 #: (StepInfo field, column title with unit, format) of the metrics table.
@@ -59,10 +59,6 @@ PANEL_TITLES = {
     'backlash': 'P controller only',
     'backlash_compensated': 'with the lead compensator',
 }
-
-
-class ReportError(ServoSimError):
-    """A bag cannot be read or an output cannot be written (one-line message)."""
 
 
 # --- shared with the experiment runner ------------------------------------------------------

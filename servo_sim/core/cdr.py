@@ -18,11 +18,12 @@ Pure module: it must not import rclpy.
 
 from __future__ import annotations
 
+from math import isfinite as _isfinite
 from struct import error as StructError
 from struct import Struct
 from typing import Dict, NamedTuple, Sequence, Tuple
 
-from servo_sim.errors import ServoSimError
+from servo_sim.errors import CdrError
 
 __all__ = [
     'CdrError', 'ENCAPSULATION_HEADER', 'JointStateData', 'decode_clock', 'decode_joint_state',
@@ -46,10 +47,6 @@ _clock_pack = _CLOCK.pack
 _clock_from = _CLOCK.unpack_from
 
 
-class CdrError(ServoSimError, ValueError):
-    """Bytes are not a valid CDR message of the expected type, or a value cannot be encoded."""
-
-
 class JointStateData(NamedTuple):
     """Decoded ``sensor_msgs/msg/JointState``; times in ns, arrays as tuples of float."""
 
@@ -59,6 +56,10 @@ class JointStateData(NamedTuple):
     position: Tuple[float, ...]
     velocity: Tuple[float, ...]
     effort: Tuple[float, ...]
+
+    def finite(self) -> bool:
+        """True if every position, velocity and effort is finite (no nan, no inf)."""
+        return all(map(_isfinite, self.position + self.velocity + self.effort))
 
 
 def _split_stamp(stamp_ns: int) -> Tuple[int, int]:

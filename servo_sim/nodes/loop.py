@@ -4,7 +4,8 @@ Every loop message is a ``sensor_msgs/JointState`` stamped with its tick's sim t
 subscribe with ``raw=True`` and use the hand-written codec of :mod:`servo_sim.core.cdr`
 (no rclpy deserialization in the hot path).  In ``lockstep`` a node computes tick t_k once it
 holds every input stamped t_k; in ``realtime`` it computes on each trigger message with the
-latest value of the other inputs.
+latest value of the other inputs.  A message a node cannot use (not CDR, a missing field,
+nan or inf in its arrays) is logged and dropped; the node's state stays as it was.
 """
 
 from __future__ import annotations
@@ -16,8 +17,12 @@ from typing import Any
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from servo_sim.core.cdr import CdrError, JointStateData, decode_joint_state, encode_joint_state
+from servo_sim.core.cdr import JointStateData, decode_joint_state, encode_joint_state
+from servo_sim.errors import MessageError
 from servo_sim.nodes.runtime import LOOP_QOS, raw_publish, SchemaParameters, reject
+
+#: Why a message holding nan or inf is dropped (it would poison the blocks' state).
+NOT_FINITE = 'a position, velocity or effort is not finite (nan or inf)'
 
 
 class TickInputs:
@@ -80,12 +85,14 @@ class BlockNode(Node):
     def _on_message(self, topic: str, data: bytes) -> None:
         try:
             msg = decode_joint_state(data)
+            if not msg.finite():
+                raise MessageError(NOT_FINITE)
             ready = self.ticks.put(topic, msg.stamp_ns, msg)
             if ready is None:
                 return
             self.params.apply_pending()
             out = self.compute(msg.stamp_ns, *ready)
-        except (CdrError, IndexError) as err:
+        except (MessageError, IndexError) as err:
             reject(self, topic, err)
             return
         self._publish(out)

@@ -12,6 +12,7 @@ t_k.  Both modes publish ``diagnostics`` once a second.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
@@ -24,8 +25,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from servo_sim.core.cdr import CdrError, decode_joint_state, encode_clock, encode_joint_state
+from servo_sim.core.cdr import decode_joint_state, encode_clock, encode_joint_state
 from servo_sim.core.plant import Plant
+from servo_sim.errors import MessageError
 from servo_sim.nodes.runtime import (LATEST_QOS, LOOP_QOS, main_for, raw_publish,
                                      SchemaParameters, reject)
 from servo_sim.params import PLANT, seconds_to_ns, tick_ns
@@ -152,15 +154,21 @@ class PlantNode(Node):
 
     def _on_disturbance(self, data: bytes) -> None:
         try:
-            self.disturbance = decode_joint_state(data).effort[0]
-        except (CdrError, IndexError) as err:
+            moment = decode_joint_state(data).effort[0]
+            if not math.isfinite(moment):
+                raise MessageError(f'effort[0] is {moment}, not a finite moment [N*m]')
+        except (MessageError, IndexError) as err:
             reject(self, 'disturbance', err)
+            return
+        self.disturbance = moment
 
     def _on_command(self, data: bytes) -> None:
         try:
             msg = decode_joint_state(data)
             volts = msg.effort[0]
-        except (CdrError, IndexError) as err:
+            if not math.isfinite(volts):
+                raise MessageError(f'effort[0] is {volts}, not a finite voltage [V]')
+        except (MessageError, IndexError) as err:
             reject(self, 'drive_command', err)
             return
         stamp = msg.stamp_ns

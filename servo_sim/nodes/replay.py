@@ -68,7 +68,7 @@ from servo_sim.bag.metadata import TopicInfo
 from servo_sim.bag.qos import QosProfile, parse_qos_profiles
 from servo_sim.bag.reader import BagReader
 from servo_sim.core.cdr import encode_clock
-from servo_sim.errors import ServoSimError
+from servo_sim.errors import ReplayError, ServoSimError
 from servo_sim.nodes.runtime import LOOP_QOS
 
 #: Topics that stay absolute when the node is pushed into a namespace.
@@ -85,10 +85,6 @@ NS_PER_S = 1_000_000_000
 ACK_TIMEOUT_S = 5.0
 #: Deepest publisher history [messages] replay gives a reliable keep-last topic.
 MAX_HISTORY = 100_000
-
-
-class ReplayError(ServoSimError):
-    """The bag cannot be replayed as asked (unknown topic, type not installed, no messages)."""
 
 
 # --- pure planning (no rclpy) --------------------------------------------------------------

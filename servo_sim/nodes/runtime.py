@@ -30,7 +30,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from servo_sim.errors import ParameterError, ServoSimError
+from servo_sim.errors import ParameterError, ServiceTimeout, ServoSimError
 from servo_sim.bag.qos import LOOP_QOS as _BAG_LOOP_QOS
 from servo_sim.params import Param, Value, params_of
 
@@ -129,10 +129,6 @@ class SchemaParameters:
 def _first_line(err: Exception, spec: Param) -> str:
     text = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
     return f'parameter {spec.name!r}: {text}; expected {spec.allowed}'
-
-
-class ServiceTimeout(ServoSimError):
-    """A service did not appear, or did not answer, in time."""
 
 
 def reject(node: Node, topic: str, err: Exception) -> None:

@@ -406,45 +406,91 @@ def test_two_namespaced_graphs_side_by_side(ros_env, tmp_path):
         _assert_equals_engine(out)
 
 
-def test_bad_message_is_dropped_and_the_node_keeps_running(ros_env):
-    """A JointState without the position the encoder needs is logged and dropped; the next
-    good message is still measured."""
+def _feed(node: list[str], env: dict[str, str], topic: str, output: str,
+          messages: list[bytes], count: int, *, after: int = 0) -> tuple[list, str]:
+    """Start ``node``, publish ``messages`` on ``topic`` once it is matched and has published
+    ``after`` messages on ``output``, collect ``count`` decoded messages from ``output``;
+    return them and the node's stderr (after SIGINT, which must end it with 0: it survived
+    the input)."""
     import rclpy
     from sensor_msgs.msg import JointState
 
-    from servo_sim.core.cdr import decode_joint_state, encode_joint_state
+    from servo_sim.core.cdr import decode_joint_state
     from servo_sim.nodes.runtime import LOOP_QOS, make_executor, release
 
-    proc = subprocess.Popen([exe('encoder')], env=ros_env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(node, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
     rclpy.init()
-    node = rclpy.create_node('test_bad_input')
+    probe = rclpy.create_node('test_bad_input')
     executor = make_executor()
-    executor.add_node(node)
-    got = []
-    pub = node.create_publisher(JointState, 'joint_states', LOOP_QOS)
-    node.create_subscription(JointState, 'measured_joint_states',
-                             lambda data: got.append(decode_joint_state(data)), LOOP_QOS,
-                             raw=True)
+    executor.add_node(probe)
+    got: list = []
+    pub = probe.create_publisher(JointState, topic, LOOP_QOS)
+    probe.create_subscription(JointState, output,
+                              lambda data: got.append(decode_joint_state(data)), LOOP_QOS,
+                              raw=True)
     try:
         deadline = time.monotonic() + 30
-        while pub.get_subscription_count() < 1 or node.count_publishers(
-                'measured_joint_states') < 1:
-            assert time.monotonic() < deadline, 'encoder never appeared'
+        while (pub.get_subscription_count() < 1 or probe.count_publishers(output) < 1
+               or len(got) < after):
+            assert time.monotonic() < deadline, f'{node[0]} never appeared or published'
             executor.spin_once(timeout_sec=0.05)
-        pub.publish(encode_joint_state(stamp_ns=1, names=('joint1',), position=()))
-        pub.publish(b'\x00\x01\x00\x00garbage')
-        pub.publish(encode_joint_state(stamp_ns=2, names=('joint1',), position=(0.25,),
-                                       velocity=(1.5,)))
-        while not got:
-            assert time.monotonic() < deadline, 'no measurement for the good message'
+        for data in messages:
+            pub.publish(data)
+        while len(got) < count:
+            assert time.monotonic() < deadline, f'{len(got)} of {count} messages on {output}'
             executor.spin_once(timeout_sec=0.05)
-        assert got[0].stamp_ns == 2 and got[0].position == (0.25,)
         assert proc.poll() is None
     finally:
-        release(executor, [node])
+        release(executor, [probe])
         rclpy.try_shutdown()
         proc.send_signal(signal.SIGINT)
         _, stderr = proc.communicate(timeout=10)
-    assert proc.returncode == 0
-    assert 'ignored a message on joint_states' in stderr
+    assert proc.returncode == 0, stderr
+    return got, stderr
+
+
+def test_bad_message_is_dropped_and_the_node_keeps_running(ros_env):
+    """Messages the encoder cannot use (nan, inf, no position, not CDR) are logged and
+    dropped, its state untouched: the good messages around them are measured as if the bad
+    ones never came."""
+    from servo_sim.core.blocks import Encoder
+    from servo_sim.core.cdr import encode_joint_state
+
+    def state(stamp_ns: int, theta: float) -> bytes:
+        return encode_joint_state(stamp_ns=stamp_ns, names=('joint1',), position=(theta,),
+                                  velocity=(1.5,))
+    messages = [state(1, float('nan')), state(2, 0.25), state(3, float('inf')),
+                encode_joint_state(stamp_ns=4, names=('joint1',), position=()),
+                b'\x00\x01\x00\x00garbage', state(5, 0.5)]
+    got, stderr = _feed([exe('encoder'), '--ros-args', '-p', 'counts_per_revolution:=4096'],
+                        ros_env, 'joint_states', 'measured_joint_states', messages, 2)
+    encoder = Encoder({**defaults('encoder'), 'counts_per_revolution': 4096})
+    expected = [encoder.measure(0.25, 1.5), encoder.measure(0.5, 1.5)]
+    assert [m.stamp_ns for m in got] == [2, 5]
+    np.testing.assert_allclose([m.position[0] for m in got], [e[0] for e in expected],
+                               rtol=0, atol=1e-15)
+    np.testing.assert_allclose([m.velocity[0] for m in got], [e[1] for e in expected],
+                               rtol=1e-12)
+    # the first rejection is logged (later ones within a second are throttled)
+    assert ('ignored a message on joint_states: a position, velocity or effort is not '
+            'finite (nan or inf)') in stderr
+
+
+def test_a_non_finite_command_is_dropped_by_the_plant(ros_env):
+    """Once tick 0 is out, a nan/inf drive command for it is refused; the good one advances
+    the plant exactly as the model core does (its state is not poisoned)."""
+    from servo_sim.core.cdr import encode_joint_state
+    from servo_sim.core.plant import Plant
+
+    def command(volts: float) -> bytes:
+        return encode_joint_state(stamp_ns=0, names=('joint1',), position=(), effort=(volts,))
+    got, stderr = _feed([exe('plant')], ros_env, 'drive_command', 'joint_states',
+                        [command(float('nan')), command(float('-inf')), command(6.0)], 2, after=1)
+    plant = Plant()
+    plant.advance(6.0)
+    assert [m.stamp_ns for m in got] == [0, 1_000_000]
+    np.testing.assert_allclose(got[1].position + got[1].velocity,
+                               (plant.theta_s, plant.omega_s), rtol=1e-12, atol=0)
+    assert plant.theta_s > 0.0
+    assert 'ignored a message on drive_command: effort[0] is nan, not a finite voltage' in stderr
