@@ -68,6 +68,14 @@ def stamp_of(data: bytes) -> int:
     return sec * 1_000_000_000 + nsec
 
 
+def _plain(value: Any) -> Any:
+    """A parameter value as JSON holds it: a byte array (a list of 1-byte ``bytes``) becomes
+    a list of ints."""
+    if isinstance(value, list) and value and isinstance(value[0], bytes):
+        return list(b''.join(value))
+    return value
+
+
 def _profile(qos: Any) -> QosProfile:
     return QosProfile(history=qos.history.name.lower(), depth=qos.depth,
                       reliability=qos.reliability.name.lower(),
@@ -205,14 +213,26 @@ class RecorderNode(Node):
         reject(self, topic, ValueError(why))
 
     def _on_parameter_event(self, channel: int, data: bytes) -> None:
+        """Record the event as it came; list its changed parameters for the bag's
+        ``servo_sim.parameter_changes`` (an event rclpy cannot decode is recorded, logged
+        and left out of that list)."""
         if self.writer.finished:
             return
-        self.writer.write(channel, data, self.last_stamp)
-        event = deserialize_message(data, ParameterEvent)
-        for parameter in event.changed_parameters:
-            self.changes.append({'stamp_ns': self.last_stamp, 'node': event.node,
-                                 'name': parameter.name,
-                                 'value': parameter_value_to_python(parameter.value)})
+        try:
+            self.writer.write(channel, data, self.last_stamp)
+        except BagError as err:
+            self._reject(channel, err)
+            return
+        try:
+            event = deserialize_message(data, ParameterEvent)
+            changes = [{'stamp_ns': self.last_stamp, 'node': event.node,
+                        'name': parameter.name,
+                        'value': _plain(parameter_value_to_python(parameter.value))}
+                       for parameter in event.changed_parameters]
+        except RuntimeError as err:  # rclpy's RMWError (not CDR), an unknown value type
+            self._reject(channel, ValueError(f'not a usable ParameterEvent: {err}'))
+            return
+        self.changes.extend(changes)
 
     def complete(self) -> bool:
         """True once every published loop topic holds ``stop_after_ticks`` distinct ticks.

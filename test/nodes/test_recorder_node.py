@@ -419,6 +419,47 @@ def test_message_without_a_usable_stamp_is_dropped_and_recording_goes_on(ros_env
     assert got == [(k * TS_NS, good[k]) for k in range(3)]
 
 
+def test_a_parameter_event_rclpy_cannot_use_is_recorded_and_the_bag_closes(ros_env,
+                                                                           tmp_path):
+    """/parameter_events is domain-wide, so anyone can publish on it: an event that is not
+    CDR, or holds a value type rclpy does not know, is recorded and left out of
+    ``servo_sim.parameter_changes``; a byte-array value is listed as ints (it is not JSON as
+    rclpy gives it), and the bag still closes (callbacks called directly; no DDS needed)."""
+    import rclpy
+    from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterType, ParameterValue
+    from rclpy.serialization import serialize_message
+
+    from servo_sim.nodes.recorder import RecorderNode
+
+    def event(name: str, value: ParameterValue) -> bytes:
+        return serialize_message(ParameterEvent(
+            node='/someone', changed_parameters=[Parameter(name=name, value=value)]))
+    sent = [b'\x00\x01\x00\x00garbage', event('odd', ParameterValue(type=42)),
+            event('blob', ParameterValue(type=ParameterType.PARAMETER_BYTE_ARRAY,
+                                         byte_array_value=[b'\x01', b'\xff'])),
+            event('kp', ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=30.0))]
+    out = tmp_path / 'bag'
+    rclpy.init(args=['--ros-args', '-p', f'output:={out}'])
+    node = None
+    try:
+        node = RecorderNode(on_complete=lambda: None)
+        channel = next(c for c, sub in node._subs_by_channel.items()
+                       if sub.topic_name == '/parameter_events')
+        for data in sent:
+            node._on_parameter_event(channel, data)
+        node.close()
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    with BagReader(out) as reader:
+        recorded = [m.data for m in reader.messages() if m.topic == '/parameter_events']
+        changes = json.loads(reader.custom_data['servo_sim.parameter_changes'])
+    assert recorded == sent
+    assert changes == [{'stamp_ns': 0, 'node': '/someone', 'name': 'blob', 'value': [1, 255]},
+                       {'stamp_ns': 0, 'node': '/someone', 'name': 'kp', 'value': 30.0}]
+
+
 def test_stop_after_counts_ticks_not_messages(ros_env, tmp_path):
     """``stop_after_ticks``: a repeated or older stamp (a second graph's copy) is recorded
     but does not count, so the bag closes at the N-th distinct tick, not the N-th message
