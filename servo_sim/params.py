@@ -191,8 +191,8 @@ _PLANT = (
        low=0.0),
     Param('substeps', int, 1, '1', 'Integrator sub-steps per tick (see README: Integrator).',
           low=1, high=10000),
-    _f('duration', 0.0, 's', 'Lockstep: stop advancing after this much sim time (0: never).',
-       low=0.0),
+    _f('duration', 0.0, 's', 'Stop advancing after this much sim time (0: never); a change '
+       'at run time counts from the next tick (a finished plant stays finished).', low=0.0),
     _b('autostart', True, 'Start as soon as drive_command has a publisher and joint_states a '
        'subscriber; false: wait for the ~/start service (std_srvs/Trigger).'),
     _f('stall_timeout', 5.0, 's', 'Lockstep: warn and report a stall when the command of a '

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections import deque
+from collections import deque, OrderedDict
 from typing import Any
 
 import numpy as np
@@ -46,8 +46,7 @@ class PlantNode(Node):
         values = self.params.values
         self.plant = Plant(values)
         self.ts_ns = tick_ns(values['rate_hz'])
-        duration_ns = seconds_to_ns(values['duration'])
-        self.total_ticks = round(duration_ns / self.ts_ns) if duration_ns else 0
+        self.total_ticks = self._ticks_of(values['duration'])
         self.lockstep = values['mode'] == 'lockstep'
         self.names = (values['joint_name'],)
         self.k = 0
@@ -59,7 +58,8 @@ class PlantNode(Node):
         self.latest_command = 0.0
         self.deadline_misses = 0
         self.stalled = False
-        self._published_at: dict[int, int] = {}
+        # tick -> wall time [ns] of its publish, oldest first
+        self._published_at: OrderedDict[int, int] = OrderedDict()
         self._latency_ns: deque[int] = deque(maxlen=_WINDOW)
         self._period_ns: deque[int] = deque(maxlen=_WINDOW)
         self._last_progress = time.monotonic()
@@ -88,7 +88,15 @@ class PlantNode(Node):
 
     # -- parameters ----------------------------------------------------------------------
     def _set(self, name: str, value: Any) -> None:
-        self.plant.set(name, value)
+        if name == 'duration':
+            self.total_ticks = self._ticks_of(value)
+        else:
+            self.plant.set(name, value)
+
+    def _ticks_of(self, duration: float) -> int:
+        """Ticks in ``duration`` [s] of sim time (0: run until stopped)."""
+        duration_ns = seconds_to_ns(duration)
+        return round(duration_ns / self.ts_ns) if duration_ns else 0
 
     # -- publishing ----------------------------------------------------------------------
     def _publish_state(self) -> None:
@@ -181,6 +189,9 @@ class PlantNode(Node):
         if not self.started or self.done or stamp != self.k * self.ts_ns:
             return
         self.params.apply_pending()
+        if self.total_ticks and self.k >= self.total_ticks:
+            self._finish()  # a shorter duration, set at run time: no tick past it
+            return
         self.plant.advance(volts, self.ts_ns, self.disturbance)
         self.k += 1
         self._published_at[self.k] = time.monotonic_ns()
@@ -202,6 +213,7 @@ class PlantNode(Node):
     def _housekeeping(self) -> None:
         now = time.monotonic()
         if not self.started:
+            self.params.apply_pending()  # no tick yet: a change (autostart too) counts now
             if self._start_requested:
                 self.request_start()
             elif (self.params.values['autostart']
@@ -238,11 +250,15 @@ class PlantNode(Node):
             self._period_ns.append(now - last)
             last = now
             self.params.apply_pending()
+            if self.total_ticks and self.k >= self.total_ticks:
+                self._finish()  # a shorter duration, set at run time
+                break
             self.plant.advance(self.latest_command, period, self.disturbance)
             self.k += 1
             self._published_at[self.k] = clock()
             if len(self._published_at) > _WINDOW:
-                self._published_at.pop(next(iter(self._published_at)))
+                # one C call: the executor thread pops answered ticks meanwhile
+                self._published_at.popitem(last=False)
             self._publish_state()
             next_deadline += period
             if self.total_ticks and self.k >= self.total_ticks:

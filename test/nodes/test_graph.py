@@ -8,6 +8,7 @@ import subprocess
 import time
 import uuid
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -131,6 +132,68 @@ def test_bad_runtime_parameter_is_refused_and_node_keeps_running(ros_env):
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=10)
     assert proc.returncode == 0
+
+
+def test_plant_parameters_take_effect_before_and_during_the_run(ros_env):
+    """``autostart`` set true on a waiting plant starts it (no tick yet: a change counts at
+    once); a ``duration`` shorter than the time run so far ends the run at the next tick.
+    The test node is the loop: it answers every tick with a command."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+
+    from servo_sim.cli.experiment import set_remote_parameter
+    from servo_sim.core.cdr import encode_joint_state
+    from servo_sim.nodes.recorder import stamp_of
+    from servo_sim.nodes.runtime import LATEST_QOS, LOOP_QOS, make_executor, release, Spinner
+
+    proc = subprocess.Popen([exe('plant'), '--ros-args', '-p', 'autostart:=false'],
+                            env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
+    rclpy.init()
+    node = rclpy.create_node('test_loop')
+    executor = make_executor()
+    executor.add_node(node)
+    spinner = Spinner(executor, node, 0.05)
+    ticks: list[int] = []
+    states: list[str] = []
+    pub = node.create_publisher(JointState, 'drive_command', LOOP_QOS)
+
+    def answer(data: bytes) -> None:
+        ticks.append(stamp_of(data))
+        pub.publish(encode_joint_state(stamp_ns=ticks[-1], names=('joint1',), position=(),
+                                       effort=(1.0,)))
+    node.create_subscription(JointState, 'joint_states', answer, LOOP_QOS, raw=True)
+    node.create_subscription(DiagnosticArray, 'diagnostics',
+                             lambda msg: states.extend(s.message for s in msg.status),
+                             LATEST_QOS)
+
+    def spin_until(condition: Any, what: str) -> None:
+        deadline = time.monotonic() + 30
+        while not condition():
+            assert time.monotonic() < deadline, f'timed out waiting for {what}'
+            assert proc.poll() is None, 'the plant died'
+            spinner.spin()
+    try:
+        spin_until(lambda: pub.get_subscription_count() > 0
+                   and node.count_publishers('joint_states') > 0, 'the plant')
+        assert set_remote_parameter(node, '/plant', 'autostart', True, spin=spinner.spin,
+                                    timeout=30) == ''
+        spin_until(lambda: len(ticks) > 20, 'the plant to start on its own')
+        assert set_remote_parameter(node, '/plant', 'duration', 0.01,
+                                    spin=spinner.spin) == ''
+        at_set = ticks[-1] // 1_000_000
+        spin_until(lambda: 'finished' in states, 'the plant to finish')
+        # the change counts at the plant's next tick; its answer may be one tick behind
+        assert at_set <= ticks[-1] // 1_000_000 <= at_set + 2
+        assert ticks == [k * 1_000_000 for k in range(len(ticks))]
+    finally:
+        release(executor, [node])
+        rclpy.try_shutdown()
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=10)
+    assert proc.returncode == 0, stderr
+    assert f'finished {len(ticks) - 1} ticks' in stderr
 
 
 def _wait_running(runner: subprocess.Popen, bag: Path, timeout: float = 60.0) -> list[int]:
