@@ -1,6 +1,13 @@
 """Domain exceptions of servo_sim (one module, like rosbags' errors.py)."""
 
 
+def one_line(err: BaseException, *, limit: int = 300) -> str:
+    """``err`` as one line of at most ``limit`` characters (the texts of rcl, YAML and
+    struct errors span several)."""
+    text = ' '.join(str(err).split()) or type(err).__name__
+    return text if len(text) <= limit else text[:limit - 3] + '...'
+
+
 class ServoSimError(Exception):
     """Base of every servo_sim error."""
 

@@ -93,6 +93,7 @@ class Param:
         ok = self._coerce(value)
         if ok is None:
             shown = 'nan' if isinstance(value, float) and math.isnan(value) else repr(value)
+            shown = shown if len(shown) <= 60 else shown[:57] + '...'
             msg = f'parameter {where!r}: {shown} is not allowed; expected {self.allowed}'
             if self.unit:
                 msg += f' [{self.unit}]'
@@ -114,7 +115,10 @@ class Param:
                     return None
                 value = int(value)
         else:
-            value = float(value)
+            try:
+                value = float(value)
+            except OverflowError:  # an int beyond the double range
+                return None
             if not math.isfinite(value):
                 return None
         if self.low is not None and (value < self.low or (self.low_open and value == self.low)):
@@ -345,7 +349,7 @@ def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
     path = Path(path)
     try:
         tree = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as err:
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
         raise ParameterError(f'{path}: cannot read parameter file: {err}'.splitlines()[0]) \
             from err
     if not isinstance(tree, Mapping):
@@ -355,14 +359,18 @@ def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
         if not isinstance(section, Mapping) or 'ros__parameters' not in section:
             raise ParameterError(f'{path}: section {node!r} has no ros__parameters')
         values = section['ros__parameters'] or {}
+        if not isinstance(values, Mapping):
+            raise ParameterError(f'{path}: ros__parameters of {node!r} is not a mapping of '
+                                 f'names to values')
         out.setdefault(str(node), {}).update(flatten(values))
     return out
 
 
 def load_config(path: str | Path) -> Config:
     """Validated configuration from a ROS 2 parameter file (unset parameters: defaults)."""
+    values = load_params_file(path)  # its errors name the file already
     try:
-        return build_config(load_params_file(path))
+        return build_config(values)
     except ParameterError as err:
         raise ParameterError(f'{path}: {err}') from err
 

@@ -94,6 +94,10 @@ INVALID = [
     ('step_reference', 'step_time', -0.1, ['step_time', '-0.1', '[0, inf)']),
     ('plant', 'rate_hz', 0.0, ['rate_hz', '0.0']),
     ('plant', 'joint_name', 3, ['joint_name', '3', 'string']),
+    # an int beyond the double range (YAML reads 1e400 written out as an int), shown short
+    pytest.param('plant', 'load_inertia', 10 ** 400,
+                 ['load_inertia', ': 1' + '0' * 56 + '... is not', 'finite number'],
+                 id='int-beyond-double'),
 ]
 
 
@@ -175,13 +179,19 @@ def test_nested_yaml_names_flatten_to_dotted_parameters(tmp_path):
     ('plant:\n  gear_ratio: 5\n', 'ros__parameters'),
     ('- 1\n- 2\n', 'mapping'),
     ('plant: [unclosed\n', 'cannot read'),
+    ('plant:\n  ros__parameters: [1, 2]\n', "ros__parameters of 'plant' is not a mapping"),
+    (b'\xff\xfe plant', "cannot read parameter file: 'utf-8' codec can't decode"),
 ])
 def test_bad_parameter_files_are_refused_with_a_reason(tmp_path, text, fragment):
     path = tmp_path / 'bad.yaml'
-    path.write_text(text)
+    if isinstance(text, bytes):
+        path.write_bytes(text)
+    else:
+        path.write_text(text)
     with pytest.raises(ParameterError, match=fragment) as info:
         P.load_config(path)
-    assert str(path) in str(info.value)
+    msg = str(info.value)
+    assert msg.count(str(path)) == 1 and '\n' not in msg, msg
 
 
 def test_missing_file_is_a_parameter_error(tmp_path):

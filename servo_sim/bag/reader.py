@@ -32,7 +32,7 @@ import zstandard
 
 from servo_sim.bag.metadata import METADATA_FILE, read_metadata_file, TopicInfo
 from servo_sim.bag.writer import CUSTOM_DATA_RECORD, ROSBAG2_RECORD
-from servo_sim.errors import BagError
+from servo_sim.errors import BagError, one_line
 
 __all__ = ['BagMessage', 'BagReader', 'find_mcap_file']
 
@@ -119,12 +119,6 @@ class BagMessage(NamedTuple):
     msgtype: str
     log_time_ns: int
     data: bytes
-
-
-def _one_line(err: BaseException) -> str:
-    """Return an exception as one short line."""
-    text = ' '.join(str(err).split()) or type(err).__name__
-    return text if len(text) <= 200 else text[:197] + '...'
 
 
 def find_mcap_file(path: Union[str, Path]) -> Tuple[Optional[Path], Path]:
@@ -327,7 +321,7 @@ class BagReader:
                         records = [_read_record(opcode, body)]
                 except _PARSE_ERRORS as err:
                     raise BagError(f'{self.path}: corrupt MCAP: bad {Opcode(opcode).name} record '
-                                   f'at byte {pos}: {_one_line(err)}') from err
+                                   f'at byte {pos}: {one_line(err)}') from err
                 yield from records
                 if opcode == Opcode.FOOTER:
                     return
@@ -430,7 +424,7 @@ class BagReader:
             data = yaml.safe_load(text)
         except yaml.YAMLError as err:
             raise BagError(f'{self.path}: rosbag2 metadata record is not valid YAML: '
-                           f'{_one_line(err)}') from err
+                           f'{one_line(err)}') from err
         return data if isinstance(data, dict) else None
 
     @property
@@ -493,7 +487,7 @@ class BagReader:
                         if r.__class__ is tuple]
         except _PARSE_ERRORS as err:
             raise BagError(f'{self.path}: corrupt MCAP: bad chunk at byte {pos}: '
-                           f'{_one_line(err)}') from err
+                           f'{one_line(err)}') from err
         if any(a[1] > b[1] for a, b in zip(messages, messages[1:])):
             messages.sort(key=itemgetter(1))
         return messages
@@ -510,7 +504,7 @@ class BagReader:
                 topic, msgtype = selected[message.channel_id]
                 yield BagMessage(topic, msgtype, message.log_time, message.data)
         except _PARSE_ERRORS as err:
-            raise BagError(f'{self.path}: corrupt MCAP chunk: {_one_line(err)}') from err
+            raise BagError(f'{self.path}: corrupt MCAP chunk: {one_line(err)}') from err
 
     def _scanned_messages(self, wanted: Optional[Set[str]], start_ns: Optional[int],
                           end_ns: Optional[int]) -> Iterator[BagMessage]:

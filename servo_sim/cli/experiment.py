@@ -39,7 +39,7 @@ import yaml
 
 from servo_sim.errors import ExperimentError, ParameterError, ServoSimError
 from servo_sim.params import (EXPERIMENT, LOOP_NODES, PLANT, RECORDER, STEP_REFERENCE, Config,
-                              tick_ns, validate)
+                              params_of, tick_ns, validate)
 from servo_sim.presets import PRESETS, load, params_file_text, run_nodes
 
 #: topic -> minimum subscriptions the runner waits for (the recorder is one of them).
@@ -86,9 +86,13 @@ class ScheduledChange:
             node, name = target.split('.', 1)
             parsed = yaml.safe_load(value)
             tick_number = int(tick)
-        except ValueError as err:
+        except (ValueError, yaml.YAMLError) as err:
             raise ParameterError(f'--set {text!r}: expected TICK:NODE.NAME=VALUE') from err
-        return cls(tick_number, node, name, validate(node, name, parsed))
+        value = validate(node, name, parsed)
+        if params_of(node)[name].read_only:
+            raise ParameterError(f'--set {text!r}: parameter {node}.{name!r} is read-only '
+                                 f'(set it at start-up, in the parameter file)')
+        return cls(tick_number, node, name, value)
 
 
 def set_remote_parameter(node: Any, target: str, name: str, value: Any, *,

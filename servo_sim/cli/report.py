@@ -31,7 +31,7 @@ from typing import Any
 
 from servo_sim.core.engine import Trace
 from servo_sim.core.metrics import StepInfo, step_metrics
-from servo_sim.errors import ReportError, ServoSimError
+from servo_sim.errors import one_line, ReportError, ServoSimError
 from servo_sim.params import PLANT
 
 #: (StepInfo field, column title with unit, format) of the metrics table.
@@ -134,7 +134,7 @@ _READ_ERRORS = (ServoSimError, OSError, ValueError, struct.error, KeyError, Inde
 
 
 def _one_line(bag: Path, err: BaseException) -> str:
-    text = ' '.join(str(err).split()) or type(err).__name__
+    text = one_line(err)
     return text if str(bag) in text else f'{bag}: {text}'
 
 

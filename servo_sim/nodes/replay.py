@@ -68,7 +68,7 @@ from servo_sim.bag.metadata import TopicInfo
 from servo_sim.bag.qos import QosProfile, parse_qos_profiles
 from servo_sim.bag.reader import BagReader
 from servo_sim.core.cdr import encode_clock
-from servo_sim.errors import ReplayError, ServoSimError
+from servo_sim.errors import one_line, ReplayError, ServoSimError
 from servo_sim.nodes.runtime import LOOP_QOS
 
 #: Topics that stay absolute when the node is pushed into a namespace.
@@ -506,10 +506,6 @@ def split_ros_args(args: Sequence[str]) -> tuple[list[str], list[str]]:
     return own, ros
 
 
-def _one_line(err: BaseException) -> str:
-    return ' '.join(str(err).split())[:300] or type(err).__name__
-
-
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run servo_sim replay``; ``args`` like ``sys.argv``."""
     argv = list(sys.argv if args is None else args)
@@ -538,7 +534,7 @@ def _replay(plan: ReplayPlan, reader: BagReader, ros_argv: list[str],
     try:
         rclpy.init(args=ros_argv)
     except Exception as err:  # rcl's argument errors carry a multi-line text
-        print(f'replay: bad ROS arguments: {_one_line(err)}', file=sys.stderr)
+        print(f'replay: bad ROS arguments: {one_line(err)}', file=sys.stderr)
         return 2
     node = None
     try:

@@ -30,7 +30,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from servo_sim.errors import ParameterError, ServiceTimeout, ServoSimError
+from servo_sim.errors import one_line, ParameterError, ServiceTimeout, ServoSimError
 from servo_sim.bag.qos import LOOP_QOS as _BAG_LOOP_QOS
 from servo_sim.params import Param, Value, params_of
 
@@ -286,7 +286,11 @@ def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     A ParameterError (or another ServoSimError) at start-up prints one line and exits 2;
     SIGINT/SIGTERM end the spin loop between callbacks, then the node is destroyed.
     """
-    stop = init(args)
+    try:
+        stop = init(args)
+    except RuntimeError as err:  # rcl's RCLError: bad --ros-args, in a multi-line text
+        print(f'error: bad ROS arguments: {one_line(err)}', file=sys.stderr)
+        return 2
     node = None
     try:
         node = factory()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -12,7 +13,8 @@ import pytest
 
 from servo_sim.cli.bench_ring import count_hops
 from servo_sim.cli.experiment import (cpu_affinity, ExperimentError, pin_process, pin_processes,
-                                      Runner, SIDE_NODES)
+                                      Runner, ScheduledChange, SIDE_NODES)
+from servo_sim.errors import ParameterError
 from servo_sim.params import RECORDER
 from servo_sim.presets import load, run_nodes
 
@@ -86,6 +88,29 @@ def test_a_bad_duration_is_refused(duration, tmp_path):
     with pytest.raises(ExperimentError, match=f'--duration must be a finite number > 0 s, '
                                               f'not {duration!r}'):
         Runner(name=name, config=config, out=tmp_path / 'bag', duration=duration)
+
+
+@pytest.mark.parametrize('text, fragment', [
+    ('10:p_controller.kp=[', 'expected TICK:NODE.NAME=VALUE'),     # not YAML
+    ('ten:p_controller.kp=30.0', 'expected TICK:NODE.NAME=VALUE'),
+    ('10:p_controller=30.0', 'expected TICK:NODE.NAME=VALUE'),
+    ('10:p_controller.kq=30.0', "parameter p_controller.'kq' does not exist"),
+    ('10:lead_compensator.t2=-1.0', "parameter 'lead_compensator.t2': -1.0 is not allowed"),
+    ('10:plant.rate_hz=500.0', "parameter plant.'rate_hz' is read-only"),
+    ('10:lead_compensator.mode=realtime', "parameter lead_compensator.'mode' is read-only"),
+])
+def test_a_bad_set_is_refused_before_the_run(text, fragment):
+    with pytest.raises(ParameterError, match=re.escape(fragment)) as info:
+        ScheduledChange.parse(text)
+    assert '\n' not in str(info.value)
+
+
+def test_a_good_set_is_parsed_and_validated():
+    assert ScheduledChange.parse('1500:lead_compensator.enabled=true') == ScheduledChange(
+        1500, 'lead_compensator', 'enabled', True)
+    change = ScheduledChange.parse('10:p_controller.kp=30')
+    assert change == ScheduledChange(10, 'p_controller', 'kp', 30.0)
+    assert change.value.__class__ is float
 
 
 def test_an_os_without_cpu_affinity_pins_nothing(monkeypatch):

@@ -89,6 +89,18 @@ def test_bad_startup_parameter_exits_with_one_line(node, args, name, ros_env):
     assert name in lines[0] and 'Traceback' not in done.stderr
 
 
+@pytest.mark.parametrize('node', ['plant', 'encoder', 'recorder'])
+def test_bad_ros_arguments_exit_with_one_line(node, ros_env):
+    """rcl refuses ``--ros-args -p`` (no rule) at init: exit 2, our one line, no traceback
+    (rcl logs its own line first)."""
+    done = subprocess.run([exe(node), '--ros-args', '-p'], env=ros_env, capture_output=True,
+                          text=True, timeout=30)
+    assert done.returncode == 2, done.stderr
+    ours = [ln for ln in done.stderr.splitlines() if ln.startswith('error: ')]
+    assert len(ours) == 1 and 'bad ROS arguments' in ours[0] and "'-p'" not in ours[0]
+    assert 'trailing -p flag' in ours[0] and 'Traceback' not in done.stderr
+
+
 def test_bad_parameter_file_names_the_parameter(ros_env, tmp_path):
     params = tmp_path / 'bad.yaml'
     params.write_text('plant:\n  ros__parameters:\n    load_inertia: -2.0\n')
