@@ -341,7 +341,24 @@ def build_config(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
                 hit = True
             if strict and not hit:
                 raise ParameterError(f'parameter {node}.{name!r} does not exist')
+    check_shared(config)
     return config
+
+
+def check_shared(config: Config) -> None:
+    """ParameterError unless every node that declares a shared parameter (``rate_hz``,
+    ``mode``, ``joint_name``) has the same value: a plant at 500 Hz with blocks that
+    compute for 1 kHz would run, silently wrong."""
+    for name in sorted(SHARED_NAMES):
+        by_value: dict[Value, list[str]] = {}
+        for node, values in config.items():
+            if name in values:
+                by_value.setdefault(values[name], []).append(node)
+        if len(by_value) > 1:
+            groups = '; '.join(f'{value!r} for {", ".join(nodes)}'
+                               for value, nodes in by_value.items())
+            raise ParameterError(f'parameter {name!r} differs between nodes ({groups}); it '
+                                 f"must be the same for every node: set it under '/**'")
 
 
 def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:

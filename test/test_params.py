@@ -153,6 +153,30 @@ def test_wildcard_section_applies_to_every_node():
     assert 'rate_hz' not in config['experiment']
 
 
+@pytest.mark.parametrize('overrides, fragments', [
+    ({'plant': {'rate_hz': 500.0}}, ["'rate_hz' differs", '500.0 for plant;',
+                                     '1000.0 for encoder, step_reference']),
+    ({'lead_compensator': {'mode': 'realtime'}}, ["'mode' differs",
+                                                  "'realtime' for lead_compensator"]),
+    ({'/**': {'joint_name': 'j2'}, 'encoder': {'joint_name': 'j3'}},
+     ["'joint_name' differs", "'j3' for encoder"]),
+])
+def test_a_shared_parameter_that_differs_between_nodes_is_refused(overrides, fragments):
+    with pytest.raises(ParameterError) as info:
+        P.build_config(overrides)
+    for fragment in fragments + ["set it under '/**'"]:
+        assert fragment in str(info.value), str(info.value)
+
+
+@pytest.mark.parametrize('overrides', [
+    {'/**': {'rate_hz': 500.0, 'mode': 'realtime'}},
+    {'/**': {'rate_hz': 500.0}, 'plant': {'rate_hz': 500.0}},
+])
+def test_a_shared_parameter_set_alike_everywhere_is_accepted(overrides):
+    config = P.build_config(overrides)
+    assert {values['rate_hz'] for values in config.values() if 'rate_hz' in values} == {500.0}
+
+
 def test_node_section_overrides_and_leading_slash():
     config = P.build_config({'/**': {'rate_hz': 500.0}, '/plant': {'gear_ratio': 50.0}})
     assert config['plant']['gear_ratio'] == 50.0 and config['plant']['rate_hz'] == 500.0

@@ -59,12 +59,12 @@ LINEAR_SETS = {
     'defaults': {},
     'no_inductance': {'plant': {'armature_inductance': 0.0}},
     'large_inductance': {'plant': {'armature_inductance': 5e-3}},
-    'mixed': {'plant': {'armature_inductance': 1e-3, 'gear_ratio': 20.0,
+    'mixed': {'/**': {'rate_hz': 500.0},
+              'plant': {'armature_inductance': 1e-3, 'gear_ratio': 20.0,
                         'back_emf_constant': 0.05, 'load_torque': 0.02,
-                        'initial_position': 0.3, 'rate_hz': 500.0},
+                        'initial_position': 0.3},
               'p_controller': {'kp': 30.0, 'input_gain': 3.0, 'feedback_gain': 4.0},
-              'step_reference': {'step_time': 0.0105, 'amplitude': -0.7,
-                                 'rate_hz': 500.0}},
+              'step_reference': {'step_time': 0.0105, 'amplitude': -0.7}},
 }
 
 
