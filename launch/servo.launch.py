@@ -1,22 +1,34 @@
-"""Start the servo_sim node graph on a full ROS 2 install.
+"""Start the servo_sim node graph on a full ROS 2 install, as ``experiment`` configures it.
 
     ros2 launch servo_sim servo.launch.py [preset:=NAME|PATH.yaml] [namespace:=NS]
-                                          [relay_cpus:=LIST] [side_cpus:=LIST]
+        [duration:=SECONDS] [mode:=lockstep|realtime] [output:=BAG_DIR]
+        [relay_cpus:=LIST] [side_cpus:=LIST]
 
-preset         a preset name, resolved to share/servo_sim/config/<preset>.yaml (default:
-               linear), or the path of any ROS 2 parameter file (ending in .yaml / .yml)
-namespace      push the whole graph into NS (every topic name of the graph is relative)
+preset         a preset name (share/servo_sim/config/<preset>.yaml; default: linear) or the
+               path of any ROS 2 parameter file
+namespace      push the whole graph into NS (every topic name of the graph is relative) and
+               its /clock to NS/clock, as ``experiment --namespace`` does
+duration       sim time to run [s] (default: the preset's experiment.duration); the plant
+               stops there and, in lockstep, the recorder closes its bag
+mode           override the mode of every loop node (default: the preset's)
+output         bag directory (default: bags/<preset>/, relative to the working directory);
+               its params.yaml is the run file every node gets
 relay_cpus     run the nodes of a lockstep tick's critical path (plant, encoder,
                p_controller, lead_compensator, friction_compensator) under `taskset -c LIST`
                (e.g. 1), as `experiment --affinity auto` pins a lockstep run; empty
                (default): no pinning
 side_cpus      the same for the nodes beside it, step_reference and the recorder (e.g. 0)
 
+The run file comes from the runner's own ``run_config`` (so launch and runner cannot drift),
+with one difference: the runner starts the plant by its ~/start service once the recorder is
+ready, here the plant starts by itself (``autostart``) once the loop is connected.  The
+ticks a late recorder missed reach it from the publishers' transient-local history
+(keep-last 1000).
+
 Example: ros2 launch servo_sim servo.launch.py preset:=friction_compensated namespace:=joint2
 """
-import os
+from pathlib import Path
 
-from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.actions import OpaqueFunction
@@ -39,20 +51,37 @@ NODE_EXECUTABLES = (
 SIDE_NODES = ('step_reference', 'recorder')
 
 
-def preset_path(preset):
-    """Return the parameter file of a preset name, or preset itself if it is a file path."""
-    if preset.endswith(('.yaml', '.yml')):
-        return os.path.abspath(os.path.expanduser(preset))
-    return os.path.join(get_package_share_directory(PACKAGE), 'config', preset + '.yaml')
+def run_file(preset, *, duration, mode, output):
+    """Write the run's parameter file (every parameter of every node) into the bag directory,
+    as ``experiment`` does; return its path."""
+    from servo_sim.cli.experiment import run_config
+    from servo_sim.errors import ServoSimError
+    from servo_sim.params import PLANT
+    from servo_sim.presets import load, params_file_text
+    try:
+        name, config = load(preset)
+        out = Path(output or Path('bags') / name).absolute()
+        seconds = float(duration) if duration else config['experiment']['duration']
+        run = run_config(config, name=name, out=out, duration=seconds, mode=mode or None)
+    except (ServoSimError, ValueError) as err:
+        raise RuntimeError(f'servo.launch.py: {err}') from err
+    run[PLANT]['autostart'] = True  # no runner here to call ~/start
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / 'params.yaml'
+    path.write_text(f'# servo_sim run file of {name!r} (servo.launch.py): every parameter of '
+                    f'every node\n' + params_file_text(run))
+    return str(path)
 
 
 def launch_nodes(context):
-    params_file = preset_path(LaunchConfiguration('preset').perform(context))
-    if not os.path.isfile(params_file):
-        raise RuntimeError(f'servo.launch.py: no parameter file {params_file}')
-    namespace = LaunchConfiguration('namespace')
-    cpus = {'relay': LaunchConfiguration('relay_cpus').perform(context).strip(),
-            'side': LaunchConfiguration('side_cpus').perform(context).strip()}
+    def arg(name):
+        return LaunchConfiguration(name).perform(context).strip()
+    params_file = run_file(arg('preset'), duration=arg('duration'), mode=arg('mode'),
+                           output=arg('output'))
+    namespace = '/' + arg('namespace').strip('/') if arg('namespace').strip('/') else ''
+    # one /clock per graph: two namespaced graphs must not share sim time
+    remappings = [('/clock', f'{namespace}/clock')] if namespace else []
+    cpus = {'relay': arg('relay_cpus'), 'side': arg('side_cpus')}
     nodes = []
     for name in NODE_EXECUTABLES:
         pinned = cpus['side' if name in SIDE_NODES else 'relay']
@@ -62,6 +91,7 @@ def launch_nodes(context):
             name=name,
             namespace=namespace,
             parameters=[params_file],
+            remappings=remappings,
             output='screen',
             emulate_tty=True,
             prefix=f'taskset -c {pinned}' if pinned else None,
@@ -77,6 +107,15 @@ def generate_launch_description():
         DeclareLaunchArgument(
             'namespace', default_value='',
             description='namespace of the whole node graph'),
+        DeclareLaunchArgument(
+            'duration', default_value='',
+            description="sim time to run [s] (empty: the preset's experiment.duration)"),
+        DeclareLaunchArgument(
+            'mode', default_value='',
+            description='lockstep or realtime for every loop node (empty: the preset\'s)'),
+        DeclareLaunchArgument(
+            'output', default_value='',
+            description='bag directory (empty: bags/<preset>/)'),
         DeclareLaunchArgument(
             'relay_cpus', default_value='',
             description='taskset CPU list of the five relay nodes (empty: no pinning)'),

@@ -256,18 +256,70 @@ def _load_launch_file_with_stubs(monkeypatch):
     return namespace
 
 
-@pytest.mark.parametrize('relay_cpus, side_cpus', [('', ''), ('1', '0'), ('2-3', '0,1')])
-def test_launch_file_pins_like_the_runner(relay_cpus, side_cpus, monkeypatch):
+def _launch(monkeypatch, tmp_path, **given):
+    """Run the launch file's ``launch_nodes`` with launch arguments ``given`` (the others at
+    their defaults); return the launch namespace and the Node stand-ins."""
     launch = _load_launch_file_with_stubs(monkeypatch)
+    declared = {a[0][0]: a[1]['default_value']
+                for a in launch['generate_launch_description']()[:-1]}
+    assert set(given) <= set(declared)
+    context = {**declared, 'output': str(tmp_path / 'bag'), **given}
+    return launch, launch['launch_nodes'](context)
+
+
+@pytest.mark.parametrize('relay_cpus, side_cpus', [('', ''), ('1', '0'), ('2-3', '0,1')])
+def test_launch_file_pins_like_the_runner(relay_cpus, side_cpus, monkeypatch, tmp_path):
+    launch, nodes = _launch(monkeypatch, tmp_path, preset='full_kp30', namespace='ns',
+                            relay_cpus=relay_cpus, side_cpus=side_cpus)
     args = [a[0][0] for a in launch['generate_launch_description']()[:-1]]
-    assert args == ['preset', 'namespace', 'relay_cpus', 'side_cpus']
+    assert args == ['preset', 'namespace', 'duration', 'mode', 'output', 'relay_cpus',
+                    'side_cpus']
     assert set(launch['SIDE_NODES']) == SIDE_NODES
-    nodes = launch['launch_nodes']({'preset': 'full_kp30', 'namespace': 'ns',
-                                    'relay_cpus': relay_cpus, 'side_cpus': side_cpus})
     assert [n.kwargs['executable'] for n in nodes] == list(_literal(
         ROOT / 'launch' / 'servo.launch.py', 'NODE_EXECUTABLES'))
     for node in nodes:
-        assert node.kwargs['parameters'] == [str(ROOT / 'config' / 'full_kp30.yaml')]
         side = node.kwargs['executable'] in launch['SIDE_NODES']
         cpus = side_cpus if side else relay_cpus
         assert node.kwargs['prefix'] == (f'taskset -c {cpus}' if cpus else None)
+
+
+@pytest.mark.parametrize('given, duration, mode', [
+    ({}, None, None),                                       # the preset's duration and mode
+    ({'duration': '2.5'}, 2.5, None),
+    ({'duration': '1', 'mode': 'realtime'}, 1.0, 'realtime'),
+])
+def test_launch_file_configures_the_nodes_as_the_runner_does(given, duration, mode,
+                                                             monkeypatch, tmp_path):
+    """Every node gets the run file the runner would write for the same preset, duration
+    and mode (run duration, recorder output, stop_after_ticks, embedded config), except that
+    the plant starts by itself."""
+    from servo_sim.cli.experiment import Runner
+    from servo_sim.params import load_config
+    from servo_sim.presets import load
+    _, nodes = _launch(monkeypatch, tmp_path, preset='friction_compensated', **given)
+    run_file = tmp_path / 'bag' / 'params.yaml'
+    assert {tuple(n.kwargs['parameters']) for n in nodes} == {(str(run_file),)}
+    name, config = load('friction_compensated')
+    expected = Runner(name=name, config=config, out=tmp_path / 'bag', duration=duration,
+                      mode=mode).config
+    expected['plant']['autostart'] = True
+    assert load_config(run_file) == expected
+    assert expected['recorder']['config_file'] == str(run_file)
+    assert expected['recorder']['stop_after_ticks'] == (
+        0 if mode == 'realtime' else round((duration or config['experiment']['duration'])
+                                           * 1000) + 1)
+
+
+@pytest.mark.parametrize('namespace, remapped', [('', []), ('joint2', ['/joint2/clock']),
+                                                 ('/a/b/', ['/a/b/clock'])])
+def test_launch_file_gives_a_namespaced_graph_its_own_clock(namespace, remapped, monkeypatch,
+                                                            tmp_path):
+    _, nodes = _launch(monkeypatch, tmp_path, namespace=namespace)
+    for node in nodes:
+        assert node.kwargs['namespace'] == ('/' + namespace.strip('/') if namespace else '')
+        assert node.kwargs['remappings'] == [('/clock', to) for to in remapped]
+
+
+def test_launch_file_refuses_a_bad_preset_with_one_line(monkeypatch, tmp_path):
+    with pytest.raises(RuntimeError, match=r"^servo.launch.py: unknown preset 'nope'"):
+        _launch(monkeypatch, tmp_path, preset='nope')
