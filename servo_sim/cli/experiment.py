@@ -1,8 +1,9 @@
 """``experiment``: run one step experiment through the node graph, record it, print metrics.
 
     experiment PRESET|PARAMS_FILE [--out BAG_DIR] [--duration SECONDS] [--single-process]
+               [--mode lockstep|realtime] [--namespace NS] [--set TICK:NODE.NAME=VALUE ...]
                [--affinity auto|off]
-    experiment --all [--single-process]
+    experiment --all [--single-process] [--affinity auto|off] [--no-report]
 
 Every node runs as its own process (``--single-process``: all nodes in this process with one
 executor).  The runner writes the run's complete parameter file next to the bag, starts the
@@ -11,7 +12,8 @@ the plant (``~/start``), shows progress, lets the recorder close the bag after t
 stops every process (also on Ctrl-C or when a node dies) and prints the step metrics.
 A lockstep run of separate processes pins the nodes of its critical path to one CPU and the
 others to the rest once the graph is connected (:func:`cpu_affinity`, :func:`pin_process`).
-Exit code 0 on success; 1 with a one-line reason on any failure.
+Exit code 0 on success; 1 with a one-line reason on any failure; 130 on Ctrl-C or SIGTERM;
+2 for bad arguments.
 """
 
 from __future__ import annotations
@@ -271,6 +273,16 @@ class Runner:
         self.ts_ns = tick_ns(self.config[PLANT]['rate_hz'])
         self.ticks = duration_ticks(self.config)
         self.lockstep = self.config[PLANT]['mode'] == 'lockstep'
+        for change in self.changes:
+            if change.tick > self.ticks:
+                raise ExperimentError(f'--set {change}: tick {change.tick} is after the '
+                                      f"run's last tick {self.ticks}")
+            if (change.node, change.name) == (PLANT, 'hold_at_tick'):
+                raise ExperimentError(f'--set {change}: the runner sets plant.hold_at_tick '
+                                      f'itself (to apply every --set at its tick)')
+        #: lockstep: the plant holds the first change's tick (later ones: set at run time)
+        self.config[PLANT]['hold_at_tick'] = self._next_hold(0) if self.lockstep else 0
+        self.held_tick: int | None = None  # the tick the plant says it holds
         self.single_process = single_process
         #: process name -> CPU set the runner pins it to ({}: none; see cpu_affinity)
         self.cpus = (cpu_affinity(run_nodes()) if affinity == 'auto' and self.lockstep
@@ -323,6 +335,7 @@ class Runner:
             # pinned once connected: the processes start up on every CPU, the loop runs on one
             pids = {name: proc.pid for name, proc in self.procs.items()}
             pin_processes(pids, self.cpus)
+            self._apply_changes(node, before_start=True)
             self._start_plant(node)
             self._loop_start = time.monotonic()
             mcap = self.out / f'{self.out.name}_0.mcap'
@@ -399,6 +412,7 @@ class Runner:
             self._spinner = Spinner(executor, monitor, SLICE_S)
             self._connect(monitor, lambda: None)
             self._loop_start = time.monotonic()
+            self._apply_changes(monitor, before_start=True)
             plant.request_start()
             self._wait_done(monitor, lambda: None, lambda: recorder.writer.finished,
                             drained=lambda: recorder.writer.message_count,
@@ -415,8 +429,11 @@ class Runner:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Bool
 
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from servo_sim.nodes.plant import HELD
         from servo_sim.nodes.recorder import stamp_of
-        from servo_sim.nodes.runtime import LOOP_QOS
+        from servo_sim.nodes.runtime import LATEST_QOS, LOOP_QOS
         node = rclpy.create_node('experiment_monitor', namespace=self.namespace or None)
 
         def on_state(data: bytes) -> None:
@@ -431,7 +448,15 @@ class Runner:
         def on_ready(msg: Bool) -> None:
             self.recorder_ready = msg.data
             self._poke()
+
+        def on_diagnostics(msg: DiagnosticArray) -> None:
+            for status in msg.status:
+                if status.message == HELD:
+                    values = {kv.key: kv.value for kv in status.values}
+                    self.held_tick = int(float(values['tick']))
+                    self._poke()  # the plant holds the tick of a --set change
         node.create_subscription(JointState, 'joint_states', on_state, LOOP_QOS, raw=True)
+        node.create_subscription(DiagnosticArray, 'diagnostics', on_diagnostics, LATEST_QOS)
         ready_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
         node.create_subscription(Bool, f'{RECORDER}/ready', on_ready, ready_qos)
@@ -559,16 +584,41 @@ class Runner:
         if self.progress and time.monotonic() - started > 2.0:
             print(file=sys.stderr)
 
-    def _apply_changes(self, node: Any) -> None:
-        """Send due scheduled changes through the target node's set_parameters service."""
-        while self.changes and self.last_stamp >= self.changes[0].tick * self.ts_ns:
-            change = self.changes.pop(0)
-            reason = set_remote_parameter(node, f'{self.namespace}/{change.node}',
-                                          change.name, change.value,
-                                          spin=lambda wake: self._spin(wake=wake))
-            if reason:
-                raise ExperimentError(f'--set {change}: refused: {reason}')
-            self.applied.append((self.last_stamp // self.ts_ns, change))
+    def _apply_changes(self, node: Any, *, before_start: bool = False) -> None:
+        """Send due scheduled changes through the target nodes' set_parameters services.
+
+        Lockstep, exact: the changes of tick 0 before the plant starts; those of tick T once
+        the plant holds T (``hold_at_tick``: T advanced to, not yet published), and then the
+        plant gets the next tick to hold (0: none), which releases T.  Every node has then
+        queued its change before it computes tick T, so the change applies from T as in
+        the engine, whatever the machine load.  Real time: once the monitor has seen tick T.
+        """
+        if not self.lockstep:
+            while self.changes and self.last_stamp >= self.changes[0].tick * self.ts_ns:
+                self._send(node, self.changes.pop(0), self.last_stamp // self.ts_ns)
+            return
+        due = 0 if before_start else self.held_tick
+        if due is None or not self.changes or self.changes[0].tick != due:
+            return
+        while self.changes and self.changes[0].tick == due:
+            self._send(node, self.changes.pop(0), due)
+        if not before_start:
+            self.held_tick = None
+            self._send(node, ScheduledChange(due, PLANT, 'hold_at_tick', self._next_hold(due)))
+
+    def _next_hold(self, after: int) -> int:
+        """The first scheduled change's tick after tick ``after``, 0 if none."""
+        return next((c.tick for c in self.changes if c.tick > after), 0)
+
+    def _send(self, node: Any, change: ScheduledChange, tick: int | None = None) -> None:
+        """Set one parameter through its node's set_parameters service; record it as
+        applied at ``tick`` (None: runner-internal, not recorded)."""
+        reason = set_remote_parameter(node, f'{self.namespace}/{change.node}', change.name,
+                                      change.value, spin=lambda wake: self._spin(wake=wake))
+        if reason:
+            raise ExperimentError(f'--set {change}: refused: {reason}')
+        if tick is not None:
+            self.applied.append((tick, change))
 
     def _stall_reason(self, node: Any) -> str:
         k = max(self.last_stamp, 0) // self.ts_ns
@@ -615,8 +665,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--namespace', default='', help='push the whole graph into this '
                         'namespace (and its /clock to <ns>/clock)')
     parser.add_argument('--set', action='append', default=[], metavar='TICK:NODE.NAME=VALUE',
-                        help='set a parameter while the loop runs, once tick TICK is reached '
-                        '(through the node\'s set_parameters service); repeatable')
+                        help='set a parameter while the loop runs, through the node\'s '
+                        'set_parameters service: in lockstep exactly from tick TICK (the plant '
+                        'holds that tick meanwhile), in real time once TICK is seen; '
+                        'repeatable')
     parser.add_argument('--affinity', choices=AFFINITY_MODES, default='auto',
                         help='auto (default): a lockstep run of separate processes pins the '
                         'relay nodes (plant, encoder, p_controller, lead_compensator, '

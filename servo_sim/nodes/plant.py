@@ -33,6 +33,8 @@ from servo_sim.nodes.runtime import (LATEST_QOS, LOOP_QOS, main_for, raw_publish
 from servo_sim.params import PLANT, seconds_to_ns, tick_ns
 
 _HOUSEKEEPING_S = 0.05
+#: The diagnostics message of a plant holding a tick (``hold_at_tick``; value ``tick``).
+HELD = 'held: waiting for hold_at_tick to change'
 _MATCH_TIMEOUT_S = 5.0
 _WINDOW = 5000
 
@@ -54,6 +56,7 @@ class PlantNode(Node):
         self._start_requested = False
         self._requested_at = 0.0
         self.done = False
+        self.held = False  # lockstep: tick k advanced to but kept back (hold_at_tick)
         self.disturbance = 0.0
         self.latest_command = 0.0
         self.deadline_misses = 0
@@ -90,6 +93,11 @@ class PlantNode(Node):
     def _set(self, name: str, value: Any) -> None:
         if name == 'duration':
             self.total_ticks = self._ticks_of(value)
+        elif name == 'hold_at_tick':
+            if self.held:
+                self.held = False
+                self.get_logger().info(f'released tick {self.k}')
+                self._emit()
         else:
             self.plant.set(name, value)
 
@@ -194,6 +202,13 @@ class PlantNode(Node):
             return
         self.plant.advance(volts, self.ts_ns, self.disturbance)
         self.k += 1
+        if self.k == self.params.values['hold_at_tick']:
+            self._hold()
+        else:
+            self._emit()
+
+    def _emit(self) -> None:
+        """Publish tick k (just advanced to) and account for it (lockstep)."""
         self._published_at[self.k] = time.monotonic_ns()
         self._publish_state()
         self._last_progress = time.monotonic()
@@ -202,6 +217,13 @@ class PlantNode(Node):
             self.get_logger().info(f'resumed at tick {self.k}')
         if self.total_ticks and self.k >= self.total_ticks:
             self._finish()
+
+    def _hold(self) -> None:
+        """Keep tick k unpublished until ``hold_at_tick`` changes: parameters set meanwhile,
+        on any node, apply exactly from tick k (the loop computes nothing without it)."""
+        self.held = True
+        self.get_logger().info(f'holding tick {self.k} until hold_at_tick changes')
+        self._publish_diagnostics()
 
     def _finish(self) -> None:
         """Log and publish the final diagnostics, right after the last tick's state (so a
@@ -221,7 +243,9 @@ class PlantNode(Node):
                     and self.state_pub.get_subscription_count() > 0):
                 self.request_start()
             return
-        if (self.lockstep and not self.done and not self.stalled
+        if self.held:
+            self.params.apply_pending()  # a change of hold_at_tick releases the tick
+        elif (self.lockstep and not self.done and not self.stalled
                 and now - self._last_progress > self.params.values['stall_timeout']):
             self.stalled = True
             publishers = self.command_sub.get_publisher_count()
@@ -285,6 +309,7 @@ class PlantNode(Node):
             level=DiagnosticStatus.ERROR if self.stalled else DiagnosticStatus.OK,
             name=f'{self.get_name()}: servo loop', hardware_id=self.names[0],
             message=('stalled: waiting for drive_command' if self.stalled
+                     else HELD if self.held
                      else 'finished' if self.done else 'running' if self.started
                      else 'waiting to start'))
         status.values = [KeyValue(key='mode', value=self.params.values['mode'])] + [

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import signal
 import subprocess
@@ -52,24 +53,37 @@ def test_single_process_equals_engine(preset, ros_env, tmp_path):
     _assert_equals_engine(out)
 
 
-def test_runtime_swap_equals_engine(ros_env, tmp_path):
-    """Enable the lead compensator mid-run; the engine with the same change at the tick it
-    took effect reproduces every tick."""
+#: --set changes of the swap test: before the start, two at one tick (a block and the plant),
+#: one later; the engine applies each before its tick is computed
+SWAPS = (Change(0, 'p_controller', 'kp', 12.0),
+         Change(800, 'lead_compensator', 'enabled', True),
+         Change(800, 'plant', 'load_torque', 0.02),
+         Change(1100, 'p_controller', 'kp', 20.0))
+
+
+@pytest.mark.parametrize('mode', [[], ['--single-process']], ids=['processes', 'single'])
+def test_runtime_swap_equals_engine(mode, ros_env, tmp_path):
+    """Parameters set while the loop runs (``--set``) apply exactly from their tick, also
+    with separate processes (the plant holds that tick until every change is queued): the
+    engine with the same changes at the same ticks reproduces every tick."""
     out = tmp_path / 'swap'
-    done = run_experiment(['backlash', '--out', str(out), '--duration', '1.5',
-                           '--set', '800:lead_compensator.enabled=true'], ros_env)
+    sets = [arg for c in SWAPS for arg in ('--set', f'{c.tick}:{c.node}.{c.name}={c.value}')]
+    done = run_experiment(['backlash', '--out', str(out), '--duration', '1.5', *mode, *sets],
+                          ros_env)
     assert done.returncode == 0, done.stderr
+    for c in SWAPS:
+        assert f'backlash: set {c.node}.{c.name}={c.value} at tick {c.tick}\n' in done.stdout
     recorded = read_trace(out)
     differs = np.nonzero(recorded['u_lead'] != recorded['u_controller'])[0]
-    assert differs.size, 'the lead compensator was never enabled'
-    tick = int(differs[0])
-    assert 800 <= tick < len(recorded)
-    _assert_equals_engine(out, (Change(tick, 'lead_compensator', 'enabled', True),))
-    # and the recording is not the same as a run without the change
+    assert differs.size and differs[0] == 800, 'the lead compensator was not enabled at 800'
+    _assert_equals_engine(out, SWAPS)
+    # and the recording is not the same as a run without the changes
     plain = simulate(recorded.config, ticks=len(recorded) - 1)
     assert np.abs(plain['theta_s'] - recorded['theta_s']).max() > 1e-3
     with BagReader(out) as reader:
-        assert 'lead_compensator' in reader.custom_data['servo_sim.parameter_changes']
+        changes = json.loads(reader.custom_data['servo_sim.parameter_changes'])
+    assert {(c['node'].rsplit('/', 1)[-1], c['name']) for c in changes} >= {
+        (c.node, c.name) for c in SWAPS}
 
 
 @pytest.mark.parametrize('node, args, name', [
