@@ -37,7 +37,9 @@ def read_trace(path: str | Path, *, namespace: str | None = None,
     Topics are matched by base name (``/ns/joint_states`` -> ``joint_states``), or under
     ``namespace`` only.  A signal whose topic is missing is NaN.  A tick missing on a
     recorded topic raises BagError (``strict``) or drops that tick (a real-time recording
-    whose last commands were not recorded).
+    whose last commands were not recorded).  Strict or not, the ticks after the last one
+    that every recorded loop topic holds are dropped: a recorder stopped mid-tick (killed,
+    or interrupted) has the first topics of its last tick only.
     """
     columns: dict[str, dict[int, tuple[float, ...]]] = {}
     with BagReader(path) as reader:
@@ -53,9 +55,14 @@ def read_trace(path: str | Path, *, namespace: str | None = None,
     if 'joint_states' not in columns:
         raise BagError(f'{path}: no joint_states topic recorded')
     stamps = set(columns['joint_states'])
+    complete = set(stamps)
+    for rows in columns.values():
+        complete &= set(rows)
     if not strict:
-        for rows in columns.values():
-            stamps &= set(rows)
+        stamps = complete
+    elif complete:
+        last = max(complete)
+        stamps = {t for t in stamps if t <= last}
     t_ns = np.array(sorted(stamps), dtype=np.int64)
     signals = {}
     fields = {'position': 0, 'velocity': 1, 'effort': 2}

@@ -40,3 +40,22 @@ def test_a_duplicated_tick_is_one_row_of_the_trace(tmp_path):
     trace = read_trace(tmp_path / 'bag')
     assert list(trace.t_ns) == [0, TS_NS, 2 * TS_NS]
     assert list(trace['theta_s']) == [0.0, 1.0, 2.0]
+
+
+@pytest.mark.parametrize('strict', [True, False])
+def test_a_last_tick_cut_mid_way_is_dropped(tmp_path, strict):
+    """A recorder stopped mid-tick (killed: its open chunk ends at any message) holds the
+    first topics of its last tick only: the trace ends at the last complete tick."""
+    _write(tmp_path / 'bag', {'joint_states': [0, 1, 2, 3], 'lead_command': [0, 1, 2],
+                              'drive_command': [0, 1]})
+    trace = read_trace(tmp_path / 'bag', strict=strict)
+    assert list(trace.t_ns) == [0, TS_NS]
+    assert list(trace['u_drive']) == [0.0, 0.0] and list(trace['theta_s']) == [0.0, 1.0]
+
+
+def test_a_tick_missing_inside_the_run_is_an_error_when_strict(tmp_path):
+    from servo_sim.errors import BagError
+    _write(tmp_path / 'bag', {'joint_states': [0, 1, 2, 3], 'drive_command': [0, 2, 3]})
+    with pytest.raises(BagError, match='topic drive_command lacks 1 tick'):
+        read_trace(tmp_path / 'bag')
+    assert list(read_trace(tmp_path / 'bag', strict=False).t_ns) == [0, 2 * TS_NS, 3 * TS_NS]

@@ -253,6 +253,13 @@ def test_sigkill_mid_run_leaves_a_readable_bag(ros_env, tmp_path):
     stamps = _loop_stamps(out)
     for topic in LOOP_TOPICS:
         _assert_ticks(stamps[topic], topic)
+    # the trace (report's) ends at the last tick every loop topic holds: the open chunk
+    # ended anywhere inside a tick
+    last = min(max(stamps[topic]) for topic in LOOP_TOPICS if topic != '/clock')
+    assert list(read_trace(out).t_ns) == list(range(0, last + 1, TS_NS))
+    done = subprocess.run([exe('report'), str(out), '--no-figures'], env=ros_env,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
     # reindex rebuilds metadata.yaml; rosbags then opens the bag with the same counts
     done = subprocess.run([exe('reindex'), str(out)], env=ros_env, capture_output=True,
                           text=True, timeout=60)
