@@ -194,9 +194,10 @@ class McapFileWriter:
         if self._size > self._chunk_size:
             self._finalize_chunk()
 
-    def _finalize_chunk(self) -> None:
-        """Write the open chunk and its MessageIndex records (if it holds messages)."""
-        if self._num == 0:
+    def _finalize_chunk(self, *, records: bool = False) -> None:
+        """Write the open chunk and its MessageIndex records if it holds messages (or, with
+        ``records``, only Schema/Channel records)."""
+        if self._num == 0 and not (records and self._parts):
             return
         self._chunk_count += 1
         data = b''.join(self._parts)
@@ -227,9 +228,10 @@ class McapFileWriter:
         self._chunk_start = self._chunk_end = 0
         self._index = {}
 
-    def flush(self) -> None:
-        """Write the open chunk (if it holds messages) and flush the stream to the OS."""
-        self._finalize_chunk()
+    def flush(self, *, records: bool = False) -> None:
+        """Write the open chunk (if it holds messages; with ``records`` also if it holds only
+        Schema/Channel records) and flush the stream to the OS."""
+        self._finalize_chunk(records=records)
         self._flush_records()
         self._stream.flush()
 

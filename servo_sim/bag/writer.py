@@ -9,9 +9,12 @@ Crash safety (chunk/flush policy): messages go into an in-memory MCAP chunk that
 and flushed to the OS when it holds ``chunk_messages`` messages or ``chunk_size`` bytes
 (uncompressed), whichever comes first. After a SIGKILL only the messages of that one open
 chunk are lost (at most ``chunk_messages``); everything before is in the file and readable
-by BagReader and ``reindex``. The ``metadata`` and ``custom_data`` records are written and
-flushed at creation, so a killed bag still carries the configuration that produced it.
-``flush()`` closes the open chunk on demand (e.g. from a timer when traffic pauses).
+by BagReader and ``reindex``. Schema and Channel records travel in the chunks, as with the
+mcap library's writer; ``flush()`` closes the open chunk on demand (e.g. from a timer when
+traffic pauses), also one that holds only such records, so the topics added before it
+survive a SIGKILL even before the first message. The ``metadata`` and ``custom_data``
+records are written and flushed at creation, so a killed bag still carries the
+configuration that produced it.
 Not thread-safe. Pure module: it must not import rclpy.
 """
 
@@ -202,10 +205,11 @@ class BagWriter:
             raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
 
     def flush(self) -> None:
-        """Close the open chunk (if it holds messages) and flush the file to the OS."""
+        """Close the open chunk (if it holds messages or topics added since the last one) and
+        flush the file to the OS: a writer killed later keeps its topics too."""
         self._check_open()
         try:
-            self._mcap.flush()
+            self._mcap.flush(records=True)
         except OSError as err:
             raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
 

@@ -275,6 +275,28 @@ def test_flush_policy_bounds_the_unflushed_tail(tmp_path):
         assert reader.metadata_records['servo_sim.result'] == {'ticks': '173'}
 
 
+def test_flush_before_the_first_message_keeps_the_topics(tmp_path):
+    """flush() writes a chunk holding only the Schema/Channel records: a writer killed
+    before its first message still leaves its topics; finished, every reader reads on."""
+    writer = BagWriter(tmp_path / 'early')
+    writer.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+    writer.flush()
+    with BagReader(writer.mcap_path) as reader:          # as a SIGKILL would leave it
+        assert not reader.complete
+        assert sorted(reader.topics) == ['/clock'] and reader.message_count == 0
+    channel = writer.add_topic('/late', 'rosgraph_msgs/msg/Clock')
+    writer.write(channel, encode_clock(5 * TS_NS), 5 * TS_NS)
+    writer.finish()
+    with open(writer.mcap_path, 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        topics = sorted(c.topic for c in reader.get_summary().channels.values())
+        got = [(m.channel.topic, m.message.log_time) for m in reader.iter_decoded_messages()]
+    assert topics == ['/clock', '/late'] and got == [('/late', 5 * TS_NS)]
+    with RosbagsReader(tmp_path / 'early') as bag:
+        assert sorted(bag.topics) == ['/clock', '/late']
+        assert [t for _, t, _ in bag.messages()] == [5 * TS_NS]
+
+
 def test_chunk_size_limit_also_flushes(tmp_path):
     writer = BagWriter(tmp_path / 'big', chunk_size=4096, chunk_messages=10**6)
     channel = writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')

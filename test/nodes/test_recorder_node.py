@@ -282,6 +282,34 @@ def _start_loop_nodes(env: dict[str, str], logdir: Path, ticks: int) -> list[sub
     return procs
 
 
+def test_a_recorder_killed_before_any_message_keeps_its_topics(ros_env, tmp_path):
+    """The recorder flushes its topics once subscribed: killed before the first message, its
+    bag still names every topic it recorded (reindex writes them to metadata.yaml)."""
+    out = tmp_path / 'early'
+    proc = subprocess.Popen([exe('recorder'), '--ros-args', '-p', f'output:={out}'],
+                            env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+    def topics() -> list[str]:
+        try:
+            with BagReader(out) as reader:
+                return sorted(reader.topics)
+        except BagError:
+            return []  # not created yet
+    try:
+        expected = sorted(LOOP_TOPICS + ('/diagnostics', '/disturbance', '/parameter_events'))
+        assert _wait_for(lambda: topics() == expected, 'the topics in the file',
+                         START_TIMEOUT_S, (proc,))
+    finally:
+        proc.kill()
+        proc.communicate()
+    done = subprocess.run([exe('reindex'), str(out)], env=ros_env, capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    info = yaml.safe_load((out / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert sorted(t['topic_metadata']['name'] for t in info['topics_with_message_count']) == \
+        expected
+
+
 def test_sigkill_loses_at_most_the_open_chunk(ros_env, tmp_path, record_property):
     """Kill once every message has arrived: the file holds all but < 100 (measured).
 
