@@ -192,6 +192,10 @@ def select_topics(topics: Mapping[str, TopicInfo], wanted: Sequence[str] | None,
             if full not in chosen:
                 chosen.append(full)
     if clock:
+        if wanted is not None and chosen == [CLOCK_TOPIC]:
+            raise ReplayError(f'--topics {CLOCK_TOPIC} with --clock: --clock replaces the '
+                              f'recorded {CLOCK_TOPIC}, so nothing is left to play; drop '
+                              f'--clock to replay the recorded one')
         chosen = [n for n in chosen if n != CLOCK_TOPIC]
     return chosen
 
@@ -460,6 +464,16 @@ def _positive_rate(text: str) -> float:
     return value
 
 
+def _timeout(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f'{text!r} is not a finite number >= 0 (seconds)')
+    return value
+
+
 def parser() -> argparse.ArgumentParser:
     """Command-line parser of ``replay`` (ROS arguments are removed before parsing)."""
     p = argparse.ArgumentParser(
@@ -478,7 +492,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument('--wait-for-subscribers', type=int, default=0, metavar='N',
                    help='before playing, wait until every replayed topic has N matched '
                    'subscriptions (default 0: start at once)')
-    p.add_argument('--wait-timeout', type=float, default=0.0, metavar='S',
+    p.add_argument('--wait-timeout', type=_timeout, default=0.0, metavar='S',
                    help='give up waiting for subscribers after S s (default 0: no limit)')
     p.add_argument('--start-paused', action='store_true', help='before playing, wait '
                    'until ~/resume (std_srvs/srv/Trigger) is called')

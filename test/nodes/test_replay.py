@@ -464,6 +464,9 @@ def test_bad_command_lines(recorded, ros_env, ns):
              (['--remap', 'nope:=x'], 1, 'no topic /nope'),
              (['--remap', 'reference'], 1, 'expected FROM:=TO'),
              (['--rate', '0'], 2, '--rate'),
+             (['--wait-timeout', '-1'], 2, "--wait-timeout: '-1' is not a finite number >= 0"),
+             (['--wait-timeout', 'nan'], 2, "'nan' is not a finite number >= 0"),
+             (['--topics', '/clock', '--clock'], 1, '--clock replaces the recorded /clock'),
              (['--ros-args', '-r', 'bad'], 2, 'bad ROS arguments'))
     procs = [_replay(recorded, args, ros_env) for args, _, _ in cases]
     for proc, (args, code, text) in zip(procs, cases):
