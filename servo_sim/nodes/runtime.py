@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import re
 import signal
 import sys
 import time
@@ -57,6 +58,8 @@ _ROS_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_I
               float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
 
 SPIN_TIMEOUT_S = 0.1
+#: rclpy's InvalidParameterTypeException text: the value and the type it was given
+_WRONG_TYPE = re.compile(r"to '(?P<value>.*)' of type '(?P<type>[A-Z_]+)'")
 
 
 def descriptor(param: Param) -> ParameterDescriptor:
@@ -90,7 +93,7 @@ class SchemaParameters:
             except ParameterError:
                 raise
             except Exception as err:  # rclpy's type/value exceptions carry a long text
-                raise ParameterError(_first_line(err, spec)) from err
+                raise ParameterError(_first_line(err, spec, node.get_name())) from err
         self.values: dict[str, Value] = {
             name: node.get_parameter(name).value for name in self._specs}
         self._pending.clear()
@@ -126,9 +129,19 @@ class SchemaParameters:
         return applied
 
 
-def _first_line(err: Exception, spec: Param) -> str:
+def _first_line(err: Exception, spec: Param, node: str) -> str:
+    """rclpy's refusal of a start-up value as our one line: parameter, value, allowed."""
+    where = f'{node}.{spec.name}'
+    unit = f' [{spec.unit}]' if spec.unit else ''
+    wrong_type = _WRONG_TYPE.search(str(err))
+    if wrong_type:  # InvalidParameterTypeException: "... to '1' of type 'INTEGER', ..."
+        value, kind = wrong_type['value'], wrong_type['type'].lower()
+        hint = (f' (write {value}.0: ROS reads {value} as an integer)'
+                if kind == 'integer' and spec.type is float else '')
+        return (f'parameter {where!r}: {value} ({kind}) is not allowed; expected '
+                f'{spec.allowed}{unit}{hint}')
     text = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-    return f'parameter {spec.name!r}: {text}; expected {spec.allowed}'
+    return f'parameter {where!r}: {text}; expected {spec.allowed}{unit}'
 
 
 def reject(node: Node, topic: str, err: Exception) -> None:

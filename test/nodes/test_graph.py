@@ -86,21 +86,28 @@ def test_runtime_swap_equals_engine(mode, ros_env, tmp_path):
         (c.node, c.name) for c in SWAPS}
 
 
-@pytest.mark.parametrize('node, args, name', [
-    ('lead_compensator', ['-p', 't2:=0.0'], 't2'),
-    ('plant', ['-p', 'friction.model:=magic'], 'friction.model'),
-    ('plant', ['-p', 'rotor_inertia:=-1.0'], 'rotor_inertia'),
-    ('p_controller', ['-p', 'kp:=.nan'], 'kp'),
-    ('p_controller', ['-p', 'kp:=10'], 'kp'),  # an integer where a double is declared
-    ('encoder', ['-p', 'counts_per_revolution:=-5'], 'counts_per_revolution'),
+@pytest.mark.parametrize('node, args, expected', [
+    ('lead_compensator', ['-p', 't2:=0.0'],
+     "'lead_compensator.t2': 0.0 is not allowed; expected a finite number in (0, inf) [s]"),
+    ('plant', ['-p', 'friction.model:=magic'], "'plant.friction.model': 'magic' is not"),
+    ('plant', ['-p', 'rotor_inertia:=-1.0'], "'plant.rotor_inertia': -1.0 is not allowed"),
+    ('p_controller', ['-p', 'kp:=.nan'], "'p_controller.kp': nan is not allowed"),
+    # a type rclpy refuses before our check: the same shape, with the value and its type
+    ('p_controller', ['-p', 'kp:=10'], "'p_controller.kp': 10 (integer) is not allowed; "
+     "expected a finite number [V/V] (write 10.0: ROS reads 10 as an integer)"),
+    ('lead_compensator', ['-p', 'enabled:=maybe'],
+     "'lead_compensator.enabled': maybe (string) is not allowed; expected true or false"),
+    ('encoder', ['-p', 'counts_per_revolution:=-5'],
+     "'encoder.counts_per_revolution': -5 is not allowed; expected an integer in [0, "),
 ])
-def test_bad_startup_parameter_exits_with_one_line(node, args, name, ros_env):
+def test_bad_startup_parameter_exits_with_one_line(node, args, expected, ros_env):
     done = subprocess.run([exe(node), '--ros-args', *args], env=ros_env, capture_output=True,
                           text=True, timeout=30)
     assert done.returncode == 2
     lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, done.stderr
-    assert name in lines[0] and 'Traceback' not in done.stderr
+    assert lines[0].startswith('error: parameter ') and expected in lines[0], lines[0]
+    assert 'Traceback' not in done.stderr
 
 
 @pytest.mark.parametrize('node', ['plant', 'encoder', 'recorder'])
