@@ -12,6 +12,7 @@ Default motor values: maxon RE 40 (Ø40 mm, graphite brushes, 150 W), order numb
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,6 +69,13 @@ class Param:
     high_open: bool = False
     choices: tuple[str, ...] = ()
     read_only: bool = False
+
+    @property
+    def shown_default(self) -> str:
+        """The default as a parameter file writes it (true, 'lugre', 0.001)."""
+        if self.type is bool:
+            return str(self.default).lower()
+        return repr(self.default) if self.type is str else f'{self.default:g}'
 
     @property
     def allowed(self) -> str:
@@ -419,12 +427,24 @@ def markdown_table(nodes: Iterable[str] = tuple(SCHEMA)) -> str:
                 where = 'all'
             else:
                 where = node
-            default = str(p.default).lower() if p.type is bool else repr(p.default) \
-                if p.type is str else f'{p.default:g}'
             ro = ' (read-only)' if p.read_only else ''
-            lines.append(f'| {where} | `{p.name}` | {p.type.__name__} | {default} | '
+            lines.append(f'| {where} | `{p.name}` | {p.type.__name__} | {p.shown_default} | '
                          f'{p.unit} | {p.allowed}{ro} | {p.description} |')
         seen_common = True
+    return '\n'.join(lines)
+
+
+def help_text(node: str) -> str:
+    """``node``'s parameters for its ``--help``: name, type, default, unit, allowed values,
+    description (the README table's rows of that node)."""
+    lines = []
+    for p in SCHEMA[node]:
+        unit = f' {p.unit}' if p.unit else ''
+        ro = ', read-only' if p.read_only else ''
+        lines.append(f'  {p.name} ({p.type.__name__}, default {p.shown_default}{unit}; '
+                     f'{p.allowed}{ro})')
+        lines.extend(textwrap.wrap(p.description, 95, initial_indent=' ' * 6,
+                                   subsequent_indent=' ' * 6))
     return '\n'.join(lines)
 
 
@@ -437,8 +457,10 @@ def update_readme(path: str | Path) -> bool:
     """Rewrite the parameter table between the README markers; True if it changed."""
     path = Path(path)
     text = path.read_text()
-    head, _, rest = text.partition(README_BEGIN)
-    _, _, tail = rest.partition(README_END)
+    head, begin, rest = text.partition(README_BEGIN)
+    _, end, tail = rest.partition(README_END)
+    if not (begin and end):
+        raise ParameterError(f'{path}: no {README_BEGIN} ... {README_END} markers')
     new = f'{head}{README_BEGIN}\n{markdown_table()}\n{README_END}{tail}'
     if new != text:
         path.write_text(new)

@@ -256,6 +256,18 @@ def test_tick_is_integer_nanoseconds():
     assert P.seconds_to_ns(0.0105) == 10_500_000
 
 
+def test_update_readme_needs_both_markers(tmp_path):
+    readme = tmp_path / 'README.md'
+    readme.write_text(f'# x\n{P.README_BEGIN}\nold table\n## next section\n')
+    with pytest.raises(ParameterError, match='markers'):
+        P.update_readme(readme)
+    assert readme.read_text().endswith('## next section\n')     # untouched
+    readme.write_text(f'# x\n{P.README_BEGIN}\nold\n{P.README_END}\n## next\n')
+    assert P.update_readme(readme) and not P.update_readme(readme)
+    assert readme.read_text() == (f'# x\n{P.README_BEGIN}\n{P.markdown_table()}\n'
+                                  f'{P.README_END}\n## next\n')
+
+
 def test_markdown_table_lists_every_parameter_once():
     table = P.markdown_table()
     for node, names in SPEC_TABLE.items():

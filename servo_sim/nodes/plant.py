@@ -42,6 +42,8 @@ _WINDOW = 5000
 class PlantNode(Node):
     """The plant of one joint; see the module docstring for the two modes."""
 
+    schema_node = PLANT
+
     def __init__(self, node_name: str = PLANT, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self.params = SchemaParameters(self, PLANT, on_change=self._set)

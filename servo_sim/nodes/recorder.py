@@ -85,6 +85,8 @@ def _profile(qos: Any) -> QosProfile:
 class RecorderNode(Node):
     """Records every loop topic; optionally stops after ``stop_after_ticks`` per topic."""
 
+    schema_node = RECORDER
+
     def __init__(self, node_name: str = RECORDER, *,
                  on_complete: Callable[[], None] | None = None, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)

@@ -21,6 +21,7 @@ import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -33,7 +34,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from servo_sim.errors import one_line, ParameterError, ServiceTimeout, ServoSimError
 from servo_sim.bag.qos import LOOP_QOS as _BAG_LOOP_QOS
-from servo_sim.params import Param, Value, params_of
+from servo_sim.params import help_text, Param, Value, params_of
 
 LOOP_DEPTH = _BAG_LOOP_QOS.depth
 
@@ -293,12 +294,27 @@ def init(args: list[str] | None = None) -> StopRequest:
     return stop
 
 
-def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+def node_help(factory: Any, program: str) -> str:
+    """``PROGRAM --help``: usage, what the node does, its parameters (from the schema)."""
+    doc = (sys.modules[factory.__module__].__doc__ or '').strip().splitlines()
+    about = doc[0].replace('``', '') if doc else factory.schema_node
+    return (f'usage: {program} [-h] [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] '
+            f'[-r FROM:=TO ...]]\n\n{about}\n\n'
+            f'parameters (ros2 param describe shows the same):\n'
+            f'{help_text(factory.schema_node)}')
+
+
+def main_for(factory: type[Node], args: list[str] | None = None) -> int:
     """Shared ``main()``: init, build the node, spin, shut down cleanly.
 
     A ParameterError (or another ServoSimError) at start-up prints one line and exits 2;
     SIGINT/SIGTERM end the spin loop between callbacks, then the node is destroyed.
     """
+    argv = list(sys.argv if args is None else args)
+    own = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
+    if '-h' in own or '--help' in own:
+        print(node_help(factory, Path(argv[0]).name if argv else factory.schema_node))
+        return 0
     try:
         stop = init(args)
     except RuntimeError as err:  # rcl's RCLError: bad --ros-args, in a multi-line text

@@ -110,6 +110,22 @@ def test_bad_startup_parameter_exits_with_one_line(node, args, expected, ros_env
     assert 'Traceback' not in done.stderr
 
 
+@pytest.mark.parametrize('node', ['plant', 'encoder', 'step_reference', 'p_controller',
+                                  'lead_compensator', 'friction_compensator', 'recorder'])
+def test_help_lists_the_parameters_and_starts_nothing(node, ros_env, tmp_path):
+    """``NODE --help`` (before any --ros-args) prints usage and every parameter of the
+    schema, exits 0, and starts no node: a recorder makes no bag."""
+    from servo_sim.params import params_of
+    done = subprocess.run([exe(node), '--help'], env=ros_env, capture_output=True, text=True,
+                          timeout=30, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith(f'usage: {node} [-h] [--ros-args')
+    for spec in params_of(node).values():
+        assert f'  {spec.name} ({spec.type.__name__}, default {spec.shown_default}' in \
+            done.stdout, spec.name
+    assert list(tmp_path.iterdir()) == [] and done.stderr == ''
+
+
 @pytest.mark.parametrize('node', ['plant', 'encoder', 'recorder'])
 def test_bad_ros_arguments_exit_with_one_line(node, ros_env):
     """rcl refuses ``--ros-args -p`` (no rule) at init: exit 2, our one line, no traceback
