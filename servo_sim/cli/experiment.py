@@ -259,6 +259,14 @@ class Runner:
         self.name = name
         self.drain_timeout = drain_timeout
         self.namespace = '/' + namespace.strip('/') if namespace.strip('/') else ''
+        if self.namespace:
+            from rclpy.exceptions import NameValidationException
+            from rclpy.validate_namespace import validate_namespace
+            try:
+                validate_namespace(self.namespace)
+            except NameValidationException as err:  # its text ends in a caret diagram
+                reason = str(err).splitlines()[0].rstrip(': ')
+                raise ExperimentError(f'--namespace {namespace!r}: {reason}') from err
         self.changes = sorted(changes, key=lambda c: c.tick)
         self.applied: list[tuple[int, ScheduledChange]] = []
         self._spinner: Any = None  # servo_sim.nodes.runtime.Spinner on the monitor node
@@ -299,10 +307,14 @@ class Runner:
     # -- public ---------------------------------------------------------------------------
     def run(self) -> Result:
         """Run, record and evaluate; raises ExperimentError with a one-line reason."""
-        self.out.mkdir(parents=True, exist_ok=True)
         params = self.out / 'params.yaml'
-        params.write_text(f'# servo_sim run file of {self.name!r}: every parameter of every '
-                          f'node\n' + params_file_text(self.config))
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+            params.write_text(f'# servo_sim run file of {self.name!r}: every parameter of '
+                              f'every node\n' + params_file_text(self.config))
+        except OSError as err:
+            raise ExperimentError(f'{self.out}: cannot write the bag directory: '
+                                  f'{err.strerror or err}') from err
         start = time.monotonic()
         if self.single_process:
             self._run_in_process(params)
@@ -700,6 +712,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f'{name}: {result.ticks} ticks, loop {result.loop_s:.2f} s ({rate}), '
               f'{result.wall_s:.2f} s with start-up and checks -> {result.bag}', flush=True)
         print(metrics_table([result]))
+        step_s = runner.config[STEP_REFERENCE]['step_time']
+        if result.ticks and result.trace.t[-1] <= step_s:
+            print(f'experiment: note: the run ends at {result.trace.t[-1]:g} s, before the step '
+                  f'at {step_s:g} s: no step metrics (nan)', file=sys.stderr)
     except KeyboardInterrupt:
         print('experiment: interrupted; every node stopped', file=sys.stderr)
         return 130

@@ -113,6 +113,24 @@ def test_a_good_set_is_parsed_and_validated():
     assert change.value.__class__ is float
 
 
+@pytest.mark.parametrize('namespace', ['/1bad', 'a//b', 'x-y'])
+def test_a_bad_namespace_is_refused_with_one_line(namespace, tmp_path):
+    name, config = load('linear')
+    with pytest.raises(ExperimentError, match=re.escape(f'--namespace {namespace!r}: Invalid '
+                                                        f'namespace: ')) as info:
+        Runner(name=name, config=config, out=tmp_path / 'bag', namespace=namespace)
+    assert '\n' not in str(info.value)
+
+
+def test_an_unwritable_bag_directory_is_refused_before_any_node_starts(tmp_path):
+    (tmp_path / 'file').write_text('')
+    name, config = load('linear')
+    runner = Runner(name=name, config=config, out=tmp_path / 'file' / 'bag', duration=0.1)
+    with pytest.raises(ExperimentError, match='file/bag: cannot write the bag directory: '):
+        runner.run()
+    assert runner.procs == {}
+
+
 def test_an_os_without_cpu_affinity_pins_nothing(monkeypatch):
     monkeypatch.delattr('os.sched_getaffinity')
     assert cpu_affinity(run_nodes()) == {}

@@ -53,6 +53,14 @@ def test_single_process_equals_engine(preset, ros_env, tmp_path):
     _assert_equals_engine(out)
 
 
+def test_a_run_that_ends_before_the_step_says_so(ros_env, tmp_path):
+    done = run_experiment(['linear', '--duration', '0.3', '--single-process', '--out',
+                           str(tmp_path / 'short')], ros_env)
+    assert done.returncode == 0, done.stderr
+    assert ('experiment: note: the run ends at 0.3 s, before the step at 0.5 s: no step '
+            'metrics (nan)') in done.stderr
+
+
 #: --set changes of the swap test: before the start, two at one tick (a block and the plant),
 #: one later; the engine applies each before its tick is computed
 SWAPS = (Change(0, 'p_controller', 'kp', 12.0),
