@@ -360,8 +360,7 @@ class Runner:
             self._stop_children()
             code = self.procs[RECORDER].returncode
             if code != 0:
-                raise ExperimentError(f'recorder exited with code {code}: '
-                                      f'{self._log_tail(RECORDER)}')
+                raise self._died(RECORDER, code)
         finally:
             self._stop_children()
             release(executor, [node])
@@ -380,9 +379,15 @@ class Runner:
             code = proc.poll()
             if code is None or (done_ok and name == RECORDER and code == 0):
                 continue
-            raise ExperimentError(f'node {name} (pid {proc.pid}) exited with code {code} at '
-                                  f'tick {max(self.last_stamp, 0) // self.ts_ns}: '
-                                  f'{self._log_tail(name)}')
+            raise self._died(name, code)
+
+    def _died(self, name: str, code: int) -> ExperimentError:
+        """The one-line error of a node process that exited (with ``code``) before its time."""
+        why = f'log: {self._log_tail(name)}'
+        if name == RECORDER:
+            why += f'; the bag is unfinished: reindex {self.out} rebuilds its metadata'
+        return ExperimentError(f'node {name} (pid {self.procs[name].pid}) exited with code '
+                               f'{code} at tick {max(self.last_stamp, 0) // self.ts_ns}; {why}')
 
     def _log_tail(self, name: str) -> str:
         try:

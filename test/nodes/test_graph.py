@@ -274,20 +274,25 @@ def _node_pid(children: list[int], name: str) -> int:
     pytest.fail(f'no {name} process among {children}')
 
 
-def test_killed_node_fails_the_run_and_leaves_nothing(start_runner, tmp_path):
+@pytest.mark.parametrize('node, says', [
+    ('encoder', 'log: '),
+    ('recorder', 'the bag is unfinished: reindex '),
+])
+def test_killed_node_fails_the_run_and_leaves_nothing(node, says, start_runner, tmp_path):
+    import os
     bag = tmp_path / 'killed'
     runner = start_runner(['linear', '--out', str(bag), '--duration', '600'])
     children = _wait_running(runner, bag)
     assert len(children) == 7
-    encoder = _node_pid(children, 'encoder')
+    victim = _node_pid(children, node)
     killed_at = time.monotonic()
-    Path(f'/proc/{encoder}')  # exists
-    import os
-    os.kill(encoder, signal.SIGKILL)
+    os.kill(victim, signal.SIGKILL)
     _, stderr = runner.communicate(timeout=30)
     elapsed = time.monotonic() - killed_at
     assert runner.returncode == 1
-    assert 'encoder' in stderr and len(stderr.strip().splitlines()) == 1
+    assert len(stderr.strip().splitlines()) == 1, stderr
+    assert f'node {node} (pid {victim}) exited with code -9 at tick ' in stderr
+    assert says + (f'{bag} rebuilds its metadata' if node == 'recorder' else '') in stderr
     assert elapsed < 10.0
     assert not [pid for pid in children if alive(pid)]
 
