@@ -24,7 +24,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- python3-mcap is not a standard rosdep key: the mcap library is installed with pip
-       from requirements.txt (scripts/bootstrap.sh does it). -->
+       from requirements.txt (scripts/bootstrap.sh does it); it brings zstandard and lz4,
+       which servo_sim.bag imports for chunk compression. -->
   <exec_depend>python3-mcap</exec_depend>
   <!-- launch/servo.launch.py needs these on a full ROS 2 install -->
   <exec_depend>ament_index_python</exec_depend>

@@ -1,6 +1,7 @@
 """The README documents what the code does: generated parameter table, commands, executables."""
 
 import ast
+import re
 from pathlib import Path
 
 from servo_sim.params import README_BEGIN, README_END, markdown_table
@@ -29,4 +30,5 @@ def test_every_executable_is_documented():
                    and getattr(node.targets[0], 'id', '') == 'CONSOLE_SCRIPTS')
     for entry in scripts:
         name = entry.split('=')[0].strip()
-        assert f'`{name}`' in README or f'{name} ' in README, name
+        # as code (a code span or block line that runs it), not only a word of the prose
+        assert re.search(rf'(`|\n\$?\S*/){re.escape(name)}[` ]', README), name

@@ -409,7 +409,7 @@ def test_realtime_mode_reports_deadlines_and_latency(ros_env, tmp_path):
     # the plant reports once its loop has ended: the last figures cover the whole run
     assert diags[-1].status[0].message == 'finished'
     assert int(float(values['tick'])) == 2000
-    assert int(float(values['deadline_misses'])) >= 0
+    assert 0 <= int(float(values['deadline_misses'])) <= 2000   # counted per period
     period = [float(values[f'period_{q}_us']) for q in ('p50', 'p99', 'max')]
     # 1 kHz: the median period is a period or less (late periods are caught up back to back,
     # so a VM stall lowers the median: 153 us was seen once), and the quantiles are ordered

@@ -541,6 +541,9 @@ def test_namespace_and_ros_remap(recorded, ros_env, ns, collector_factory):
     collector.spin_until(lambda: len(collector.got['/reference']) == n
                          and len(collector.got['/measured']) == n, 'namespaced', proc)
     _finish(proc)
+    recorded_data = _messages(recorded, ['/reference', '/measured_joint_states'])
+    assert collector.data('/reference') == [d for _, d in recorded_data['/reference']]
+    assert collector.data('/measured') == [d for _, d in recorded_data['/measured_joint_states']]
 
 
 # --- pure helpers --------------------------------------------------------------------------
