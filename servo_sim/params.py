@@ -430,7 +430,7 @@ def markdown_table(nodes: Iterable[str] = tuple(SCHEMA)) -> str:
             ro = ' (read-only)' if p.read_only else ''
             lines.append(f'| {where} | `{p.name}` | {p.type.__name__} | {p.shown_default} | '
                          f'{p.unit} | {p.allowed}{ro} | {p.description} |')
-        seen_common = True
+        seen_common = seen_common or any(p.name in SHARED_NAMES for p in SCHEMA[node])
     return '\n'.join(lines)
 
 

@@ -274,3 +274,8 @@ def test_markdown_table_lists_every_parameter_once():
         for name in names:
             assert f'| `{name}` |' in table
     assert table.count('| `rate_hz` |') == 1
+
+
+def test_markdown_table_of_chosen_nodes_keeps_the_shared_rows():
+    table = P.markdown_table(['recorder', 'plant'])   # the recorder has no shared parameter
+    assert '| all | `rate_hz` |' in table and '| plant | `rate_hz` |' not in table

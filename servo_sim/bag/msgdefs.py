@@ -83,10 +83,10 @@ def message_text(msgtype: str) -> str:
             raise BagError(f'{path}: cannot read message definition: {err}') from err
     try:
         return MSG_TEXTS[msgtype]
-    except KeyError:
+    except KeyError as err:
         raise BagError(f'no message definition found for {msgtype} (no share/'
                        f'{msgtype.split("/")[0]}/msg/{msgtype.split("/")[2]}.msg installed)') \
-            from None
+            from err
 
 
 def _dependencies(text: str, package: str) -> List[str]:

@@ -77,7 +77,11 @@ def read_trace(path: str | Path, *, namespace: str | None = None,
             raise BagError(f'{path}: topic {topic} lacks {len(missing)} tick(s), first at '
                            f'{missing[0]} ns')
         index = fields[field]
-        signals[name] = np.array([rows[int(t)][index][0] for t in t_ns])
+        try:
+            signals[name] = np.array([rows[int(t)][index][0] for t in t_ns])
+        except IndexError as err:  # a message without the value (an empty array)
+            bad = next(int(t) for t in t_ns if not rows[int(t)][index])
+            raise BagError(f'{path}: topic {topic} has no {field} value at {bad} ns') from err
     return Trace(t_ns=t_ns, signals=signals, config=config or {})
 
 

@@ -99,9 +99,10 @@ class RecorderNode(Node):
         if values['config_file']:
             try:
                 config_text = Path(values['config_file']).read_text()
-            except OSError as err:
+            except (OSError, UnicodeDecodeError) as err:
+                why = err.strerror if isinstance(err, OSError) else f'not UTF-8 text ({err})'
                 raise BagError(f'{values["config_file"]}: cannot read config_file: '
-                               f'{err.strerror}') from err
+                               f'{why}') from err
         info = {'servo_sim.preset': values['preset'], 'servo_sim.config': config_text}
         self.writer = BagWriter(Path(output), compression=values['compression'],
                                 custom_data=info, metadata={'servo_sim': info},

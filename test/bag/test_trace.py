@@ -59,3 +59,15 @@ def test_a_tick_missing_inside_the_run_is_an_error_when_strict(tmp_path):
     with pytest.raises(BagError, match='topic drive_command lacks 1 tick'):
         read_trace(tmp_path / 'bag')
     assert list(read_trace(tmp_path / 'bag', strict=False).t_ns) == [0, 2 * TS_NS, 3 * TS_NS]
+
+
+def test_a_loop_message_without_its_value_is_a_bag_error(tmp_path):
+    from servo_sim.bag import BagWriter
+    from servo_sim.errors import BagError
+    with BagWriter(tmp_path / 'bag') as writer:
+        channel = writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+        for k, position in enumerate([(0.0,), ()]):
+            writer.write(channel, encode_joint_state(stamp_ns=k * TS_NS, names=('j',),
+                                                     position=position), k * TS_NS)
+    with pytest.raises(BagError, match=f'topic joint_states has no position value at {TS_NS} '):
+        read_trace(tmp_path / 'bag')
