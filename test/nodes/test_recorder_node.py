@@ -392,10 +392,9 @@ def test_parameter_changes_are_recorded_with_their_tick(ros_env, tmp_path):
                            '--set', '600:p_controller.kp=20.0'], ros_env)
     assert done.returncode == 0, done.stderr
     recorded = read_trace(out)
-    effect = _effect_tick(recorded, 10.0, 20.0)
-    assert effect >= 600
+    assert _effect_tick(recorded, 10.0, 20.0) == 600    # exact: the plant held tick 600
     engine = simulate(recorded.config, ticks=len(recorded) - 1,
-                      changes=(Change(effect, 'p_controller', 'kp', 20.0),))
+                      changes=(Change(600, 'p_controller', 'kp', 20.0),))
     np.testing.assert_allclose(recorded['theta_s'], engine['theta_s'], rtol=0, atol=EXACT)
 
     with BagReader(out) as reader:
@@ -403,11 +402,10 @@ def test_parameter_changes_are_recorded_with_their_tick(ros_env, tmp_path):
     kp = [c for c in changes if c['node'] == '/p_controller' and c['name'] == 'kp']
     assert [c['value'] for c in kp] == [20.0]
     logged_tick = kp[0]['stamp_ns'] // TS_NS
-    # the tick the recorder had seen when the event arrived: at or after the scheduled one
-    # (the runner sends it once tick 600 is out), before the loop ends
-    assert 600 <= logged_tick <= len(recorded) - 1, (logged_tick, effect)
-    # ... which is the tick the change took effect at, give or take the recorder's lag
-    assert abs(logged_tick - effect) <= 100, (logged_tick, effect)
+    # the latest tick the recorder had seen when the event arrived: the runner sets the
+    # change while the plant holds tick 600 unpublished, so 599 at most (less if the
+    # recorder lags behind the loop)
+    assert 500 <= logged_tick <= 599, logged_tick
 
     _, decoded = _rosbags_read(out)
     events = [(t, m) for t, m in decoded['/parameter_events']
