@@ -208,13 +208,17 @@ def plan_replay(reader: BagReader, *, topics: Sequence[str] | None = None,
     recorded = reader.topics
     unknown = sorted(set(remaps) - set(recorded))
     if unknown:
-        raise ReplayError(f'--remap: no topic {unknown[0]} in the bag')
+        raise ReplayError(f'{reader.path}: --remap: no topic {unknown[0]} in the bag')
     warnings = []
     if not reader.complete:
         warnings.append(f'{reader.path}: unfinished MCAP file (was the recorder killed?); '
                         f'replaying the messages it holds')
     chosen: dict[str, ReplayTopic] = {}
-    for name in select_topics(recorded, topics, clock=clock):
+    try:
+        selected = select_topics(recorded, topics, clock=clock)
+    except ReplayError as err:
+        raise ReplayError(f'{reader.path}: {err}') from err
+    for name in selected:
         info = recorded[name]
         try:
             message_class(info.msgtype)

@@ -458,15 +458,17 @@ def test_broken_bags_fail_with_one_line(recorded, ros_env, tmp_path):
 
 
 def test_bad_command_lines(recorded, ros_env, ns):
-    cases = ((['--topics', 'nope'], 1, 'no topic /nope'),
+    mcap = recorded / f'{recorded.name}_0.mcap'
+    cases = ((['--topics', 'nope'], 1, f'replay: {mcap}: no topic /nope'),
              (['--topics', 'reference', '--wait-for-subscribers', '1', '--wait-timeout', '0.2',
                *in_ns(ns)], 1, f'waiting for 1 subscriber(s) on {ns}/reference'),
-             (['--remap', 'nope:=x'], 1, 'no topic /nope'),
+             (['--remap', 'nope:=x'], 1, f'replay: {mcap}: --remap: no topic /nope'),
              (['--remap', 'reference'], 1, 'expected FROM:=TO'),
              (['--rate', '0'], 2, '--rate'),
              (['--wait-timeout', '-1'], 2, "--wait-timeout: '-1' is not a finite number >= 0"),
              (['--wait-timeout', 'nan'], 2, "'nan' is not a finite number >= 0"),
-             (['--topics', '/clock', '--clock'], 1, '--clock replaces the recorded /clock'),
+             (['--topics', '/clock', '--clock'], 1,
+              f'replay: {mcap}: --topics /clock with --clock: --clock replaces the recorded'),
              (['--ros-args', '-r', 'bad'], 2, 'bad ROS arguments'))
     procs = [_replay(recorded, args, ros_env) for args, _, _ in cases]
     for proc, (args, code, text) in zip(procs, cases):
