@@ -34,10 +34,9 @@
       enabled: false
       half_width: 0.5
     substeps: 1
-    duration: 0.1
+    duration: 3.0
     autostart: false
     stall_timeout: 5.0
-    hold_at_tick: 0
 /**/encoder:
   ros__parameters:
     rate_hz: 1000.0
@@ -83,11 +82,11 @@
     gear_ratio: 100.0
 /**/experiment:
   ros__parameters:
-    duration: 0.1
+    duration: 3.0
 /**/recorder:
   ros__parameters:
     output: bags/linear
     compression: zstd
-    stop_after_ticks: 101
+    stop_after_ticks: 3001
     config_file: bags/linear/params.yaml
     preset: linear
