@@ -51,34 +51,35 @@ NODE_EXECUTABLES = (
 SIDE_NODES = ('step_reference', 'recorder')
 
 
-def run_file(preset, *, duration, mode, output):
-    """Write the run's parameter file (every parameter of every node) into the bag directory,
-    as ``experiment`` does; return its path."""
-    from servo_sim.cli.experiment import run_config
+def run_file(preset, *, duration, mode, output, namespace):
+    """Write the run's parameter file (every parameter of every node) into the bag directory
+    with the runner's own functions; return (its path, the graph's namespace)."""
+    from servo_sim.cli.experiment import (graph_namespace, run_config, run_duration,
+                                          write_run_file)
     from servo_sim.errors import ServoSimError
     from servo_sim.params import PLANT
-    from servo_sim.presets import load, params_file_text
+    from servo_sim.presets import load
     try:
         name, config = load(preset)
-        out = Path(output or Path('bags') / name).absolute()
-        seconds = float(duration) if duration else config['experiment']['duration']
-        run = run_config(config, name=name, out=out, duration=seconds, mode=mode or None)
-    except (ServoSimError, ValueError) as err:
+        try:
+            seconds = float(duration) if duration else None
+        except ValueError:
+            seconds = duration  # refused below, in the runner's words
+        run = run_config(config, name=name, out=Path(output or Path('bags') / name).absolute(),
+                         duration=run_duration(config, seconds), mode=mode or None)
+        run[PLANT]['autostart'] = True  # no runner here to call ~/start
+        return str(write_run_file(run, name=name, by='servo.launch.py')), \
+            graph_namespace(namespace)
+    except ServoSimError as err:
         raise RuntimeError(f'servo.launch.py: {err}') from err
-    run[PLANT]['autostart'] = True  # no runner here to call ~/start
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / 'params.yaml'
-    path.write_text(f'# servo_sim run file of {name!r} (servo.launch.py): every parameter of '
-                    f'every node\n' + params_file_text(run))
-    return str(path)
 
 
 def launch_nodes(context):
     def arg(name):
         return LaunchConfiguration(name).perform(context).strip()
-    params_file = run_file(arg('preset'), duration=arg('duration'), mode=arg('mode'),
-                           output=arg('output'))
-    namespace = '/' + arg('namespace').strip('/') if arg('namespace').strip('/') else ''
+    params_file, namespace = run_file(arg('preset'), duration=arg('duration'),
+                                      mode=arg('mode'), output=arg('output'),
+                                      namespace=arg('namespace'))
     # one /clock per graph: two namespaced graphs must not share sim time
     remappings = [('/clock', f'{namespace}/clock')] if namespace else []
     cpus = {'relay': arg('relay_cpus'), 'side': arg('side_cpus')}

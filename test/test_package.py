@@ -303,7 +303,11 @@ def test_launch_file_configures_the_nodes_as_the_runner_does(given, duration, mo
     expected = Runner(name=name, config=config, out=tmp_path / 'bag', duration=duration,
                       mode=mode).config
     expected['plant']['autostart'] = True
-    assert load_config(run_file) == expected
+    got = load_config(run_file)
+    assert got == expected
+    seconds = duration or config['experiment']['duration']
+    assert (got['plant']['duration'], got['plant']['hold_at_tick']) == (seconds, 0)
+    assert got['recorder']['output'] == str(tmp_path / 'bag')
     assert expected['recorder']['config_file'] == str(run_file)
     assert expected['recorder']['stop_after_ticks'] == (
         0 if mode == 'realtime' else round((duration or config['experiment']['duration'])
@@ -320,6 +324,17 @@ def test_launch_file_gives_a_namespaced_graph_its_own_clock(namespace, remapped,
         assert node.kwargs['remappings'] == [('/clock', to) for to in remapped]
 
 
-def test_launch_file_refuses_a_bad_preset_with_one_line(monkeypatch, tmp_path):
-    with pytest.raises(RuntimeError, match=r"^servo.launch.py: unknown preset 'nope'"):
-        _launch(monkeypatch, tmp_path, preset='nope')
+@pytest.mark.parametrize('given, fragment', [
+    ({'preset': 'nope'}, "unknown preset 'nope'"),
+    ({'duration': 'inf'}, '--duration must be a finite number > 0 s, not inf'),
+    ({'duration': '0'}, '--duration must be a finite number > 0 s, not 0.0'),
+    ({'duration': 'soon'}, "--duration must be a finite number > 0 s, not 'soon'"),
+    ({'duration': '0.0001'}, '--duration 0.0001 s is less than one tick (0.001 s)'),
+    ({'namespace': '1bad'}, "--namespace '1bad': Invalid namespace"),
+])
+def test_launch_file_refuses_bad_arguments_with_one_line(given, fragment, monkeypatch,
+                                                         tmp_path):
+    with pytest.raises(RuntimeError) as info:
+        _launch(monkeypatch, tmp_path, **given)
+    assert str(info.value).startswith(f'servo.launch.py: {fragment}'), str(info.value)
+    assert '\n' not in str(info.value)

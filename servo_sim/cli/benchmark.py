@@ -3,7 +3,7 @@
     servo_benchmark [--quick] [--json PATH] [--preset NAME] [--repeat N] [--domain-base ID]
                     [--sections model,graph,realtime,recorder]
 
-Sections (README_bench.md explains every figure):
+Sections (README.md, "What each figure means", explains every figure):
 
 1. model core: ``engine.simulate`` of the preset in multiples of real time next to a plain
    forward-Euler plant (Python floats, ``plant.friction_torque``) with a step small enough
@@ -270,7 +270,7 @@ class EulerStep:
 
 
 def euler_step(params: Mapping[str, Any], omega_max: float, ts_ns: int) -> EulerStep:
-    """Pick the forward-Euler step for ``params`` (see README_bench.md, "Euler baseline").
+    """Pick the forward-Euler step for ``params`` (see README.md, "Euler baseline").
 
     Forward Euler on dz/dt = omega - a z (a = lambda_0 |omega| / g(omega), the bristle
     relaxation rate) multiplies z by (1 - h a): stable for h a < 2, monotone (z does not

@@ -65,11 +65,18 @@ AFFINITY_MODES = ('auto', 'off')
 #: The processes ``--affinity auto`` keeps off the relay's CPU: the nodes off a lockstep
 #: tick's critical path (the test suite checks this against the node classes' topology).
 SIDE_NODES = frozenset((RECORDER, STEP_REFERENCE))
+#: Parameters only the runner sets (a --set of them is refused), and why.
+RUNNER_OWNED = {
+    (PLANT, 'duration'): 'from --duration; the recorder stops after that many ticks',
+    (PLANT, 'autostart'): 'the plant starts when the recorder is ready',
+    (PLANT, 'hold_at_tick'): 'to apply every --set exactly at its tick',
+}
 
 
 @dataclass(frozen=True)
 class ScheduledChange:
-    """``--set TICK:NODE.NAME=VALUE``: set a parameter once tick TICK has been published."""
+    """``--set TICK:NODE.NAME=VALUE``: set a parameter from tick TICK on (see
+    :meth:`Runner._apply_changes`)."""
 
     tick: int
     node: str
@@ -77,7 +84,13 @@ class ScheduledChange:
     value: Any
 
     def __str__(self) -> str:
-        return f'{self.tick}:{self.node}.{self.name}={self.value}'
+        return f'{self.tick}:{self.target}'
+
+    @property
+    def target(self) -> str:
+        """``NODE.NAME=VALUE``, the value as a parameter file writes it (true, 20.0)."""
+        value = yaml.safe_dump(self.value, default_flow_style=True).splitlines()[0]
+        return f'{self.node}.{self.name}={value}'
 
     @classmethod
     def parse(cls, text: str) -> 'ScheduledChange':
@@ -88,8 +101,11 @@ class ScheduledChange:
             node, name = target.split('.', 1)
             parsed = yaml.safe_load(value)
             tick_number = int(tick)
+            if tick_number < 0:
+                raise ValueError(f'tick {tick_number} < 0')
         except (ValueError, yaml.YAMLError) as err:
-            raise ParameterError(f'--set {text!r}: expected TICK:NODE.NAME=VALUE') from err
+            raise ParameterError(f'--set {text!r}: expected TICK:NODE.NAME=VALUE with a tick '
+                                 f'>= 0') from err
         value = validate(node, name, parsed)
         if params_of(node)[name].read_only:
             raise ParameterError(f'--set {text!r}: parameter {node}.{name!r} is read-only '
@@ -98,24 +114,33 @@ class ScheduledChange:
 
 
 def set_remote_parameter(node: Any, target: str, name: str, value: Any, *,
-                         spin: Any, timeout: float = 10.0) -> str:
+                         spin: Any, timeout: float = 10.0, check: Any = lambda: None,
+                         clients: dict[str, Any] | None = None) -> str:
     """Set ``name`` on node ``target`` via its set_parameters service; '' or the reason.
 
     ``spin(wake)`` runs the caller's executor for a while, returning early once the future
-    ``wake`` (when not None) is done.
+    ``wake`` (when not None) is done; ``check()`` runs between (e.g. to fail when a child
+    process died).  ``clients`` (target -> client) keeps the clients for later calls, which
+    then skip the service's discovery; without it the client is destroyed afterwards.
     """
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
 
     from servo_sim.nodes.runtime import call_service, ServiceTimeout
-    client = node.create_client(SetParameters, f'{target}/set_parameters')
+    client = clients.get(target) if clients is not None else None
+    if client is None:
+        client = node.create_client(SetParameters, f'{target}/set_parameters')
+        if clients is not None:
+            clients[target] = client
     request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
     try:
-        result = call_service(client, request, spin=spin, timeout=timeout).results[0]
+        result = call_service(client, request, spin=spin, timeout=timeout,
+                              check=check).results[0]
     except ServiceTimeout as err:
         return str(err)
     finally:
-        node.destroy_client(client)
+        if clients is None:
+            node.destroy_client(client)
     return '' if result.successful else result.reason
 
 
@@ -227,13 +252,44 @@ def executable(name: str) -> list[str]:
     return [sys.executable, '-m', f'servo_sim.{package}.{name}']
 
 
+def graph_namespace(namespace: str) -> str:
+    """``/ns`` of ``--namespace ns`` ('' for none); ExperimentError if ROS refuses it."""
+    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    if ns:
+        from rclpy.exceptions import NameValidationException
+        from rclpy.validate_namespace import validate_namespace
+        try:
+            validate_namespace(ns)
+        except NameValidationException as err:  # its text ends in a caret diagram
+            reason = str(err).splitlines()[0].rstrip(': ')
+            raise ExperimentError(f'--namespace {namespace!r}: {reason}') from err
+    return ns
+
+
+def run_duration(config: Config, duration: Any = None) -> float:
+    """The run's sim time [s]: ``duration`` (default: the experiment's), a finite number of
+    seconds holding at least one tick (5 is 5.0: the nodes declare a double)."""
+    duration = config[EXPERIMENT]['duration'] if duration is None else duration
+    if (isinstance(duration, bool) or not isinstance(duration, (int, float))
+            or not 0 < duration < math.inf):
+        raise ExperimentError(f'--duration must be a finite number > 0 s, not {duration!r}')
+    ts_s = tick_ns(config[PLANT]['rate_hz']) * 1e-9
+    if round(duration / ts_s) < 1:
+        raise ExperimentError(f'--duration {duration!r} s is less than one tick '
+                              f'({ts_s:g} s)')
+    return float(duration)
+
+
 def run_config(config: Config, *, name: str, out: Path, duration: float,
                mode: str | None = None) -> Config:
-    """The configuration the nodes of a run get: duration, no autostart, recorder output."""
+    """The configuration the nodes of a run get: duration, no autostart, no hold (the runner
+    sets ``hold_at_tick`` at run time, so a run file never holds a plant by itself),
+    recorder output."""
     run = copy.deepcopy(config)
     run[EXPERIMENT]['duration'] = duration
     run[PLANT]['duration'] = duration
     run[PLANT]['autostart'] = False
+    run[PLANT]['hold_at_tick'] = 0
     if mode:
         for node in LOOP_NODES:
             run[node]['mode'] = mode
@@ -247,6 +303,20 @@ def run_config(config: Config, *, name: str, out: Path, duration: float,
     return run
 
 
+def write_run_file(run: Config, *, name: str, by: str = 'experiment') -> Path:
+    """Write ``run`` (see :func:`run_config`) as the parameter file every node gets, into its
+    bag directory; return the path.  ExperimentError if it cannot be written."""
+    path = Path(run[RECORDER]['config_file'])
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(f'# servo_sim run file of {name!r} ({by}): every parameter of every '
+                        f'node\n' + params_file_text(run))
+    except OSError as err:
+        raise ExperimentError(f'{path.parent}: cannot write the bag directory: '
+                              f'{err.strerror or err}') from err
+    return path
+
+
 class Runner:
     """Runs one experiment; see the module docstring."""
 
@@ -258,26 +328,15 @@ class Runner:
         check_affinity(affinity)
         self.name = name
         self.drain_timeout = drain_timeout
-        self.namespace = '/' + namespace.strip('/') if namespace.strip('/') else ''
-        if self.namespace:
-            from rclpy.exceptions import NameValidationException
-            from rclpy.validate_namespace import validate_namespace
-            try:
-                validate_namespace(self.namespace)
-            except NameValidationException as err:  # its text ends in a caret diagram
-                reason = str(err).splitlines()[0].rstrip(': ')
-                raise ExperimentError(f'--namespace {namespace!r}: {reason}') from err
+        self.namespace = graph_namespace(namespace)
         self.changes = sorted(changes, key=lambda c: c.tick)
         self.applied: list[tuple[int, ScheduledChange]] = []
         self._spinner: Any = None  # servo_sim.nodes.runtime.Spinner on the monitor node
         self._stop: Any = lambda: False
+        self._check: Any = lambda: None  # raises if a node process died (separate processes)
         self.out = out
-        duration = config[EXPERIMENT]['duration'] if duration is None else duration
-        if (isinstance(duration, bool) or not isinstance(duration, (int, float))
-                or not 0 < duration < math.inf):
-            raise ExperimentError(f'--duration must be a finite number > 0 s, not {duration!r}')
-        duration = float(duration)  # the nodes declare it a double: 5 is 5.0 s
-        self.config = run_config(config, name=name, out=out, duration=duration, mode=mode)
+        self.config = run_config(config, name=name, out=out,
+                                 duration=run_duration(config, duration), mode=mode)
         self.ts_ns = tick_ns(self.config[PLANT]['rate_hz'])
         self.ticks = duration_ticks(self.config)
         self.lockstep = self.config[PLANT]['mode'] == 'lockstep'
@@ -285,12 +344,16 @@ class Runner:
             if change.tick > self.ticks:
                 raise ExperimentError(f'--set {change}: tick {change.tick} is after the '
                                       f"run's last tick {self.ticks}")
-            if (change.node, change.name) == (PLANT, 'hold_at_tick'):
-                raise ExperimentError(f'--set {change}: the runner sets plant.hold_at_tick '
-                                      f'itself (to apply every --set at its tick)')
-        #: lockstep: the plant holds the first change's tick (later ones: set at run time)
-        self.config[PLANT]['hold_at_tick'] = self._next_hold(0) if self.lockstep else 0
-        self.held_tick: int | None = None  # the tick the plant says it holds
+            if change.node not in run_nodes():
+                raise ExperimentError(f'--set {change}: {change.node} is not a node of the '
+                                      f'graph (one of {", ".join(run_nodes())})')
+            owned = RUNNER_OWNED.get((change.node, change.name))
+            if owned:
+                raise ExperimentError(f'--set {change}: the runner sets {change.node}.'
+                                      f'{change.name} itself ({owned})')
+        self.held_tick: int | None = None  # the tick the plant says it holds (lockstep)
+        self._holding = 0  # the tick the runner asked the plant to hold (0: none)
+        self._clients: dict[str, Any] = {}  # set_parameters clients, by target node
         self.single_process = single_process
         #: process name -> CPU set the runner pins it to ({}: none; see cpu_affinity)
         self.cpus = (cpu_affinity(run_nodes()) if affinity == 'auto' and self.lockstep
@@ -307,14 +370,7 @@ class Runner:
     # -- public ---------------------------------------------------------------------------
     def run(self) -> Result:
         """Run, record and evaluate; raises ExperimentError with a one-line reason."""
-        params = self.out / 'params.yaml'
-        try:
-            self.out.mkdir(parents=True, exist_ok=True)
-            params.write_text(f'# servo_sim run file of {self.name!r}: every parameter of '
-                              f'every node\n' + params_file_text(self.config))
-        except OSError as err:
-            raise ExperimentError(f'{self.out}: cannot write the bag directory: '
-                                  f'{err.strerror or err}') from err
+        params = write_run_file(self.config, name=self.name)
         start = time.monotonic()
         if self.single_process:
             self._run_in_process(params)
@@ -343,6 +399,7 @@ class Runner:
             executor = make_executor()
             executor.add_node(node)
             self._spinner = Spinner(executor, node, SLICE_S)
+            self._check = lambda: self._check_children(done_ok=True)
             self._connect(node, self._check_children)
             # pinned once connected: the processes start up on every CPU, the loop runs on one
             pids = {name: proc.pid for name, proc in self.procs.items()}
@@ -428,8 +485,8 @@ class Runner:
                 executor.add_node(n)
             self._spinner = Spinner(executor, monitor, SLICE_S)
             self._connect(monitor, lambda: None)
-            self._loop_start = time.monotonic()
             self._apply_changes(monitor, before_start=True)
+            self._loop_start = time.monotonic()
             plant.request_start()
             self._wait_done(monitor, lambda: None, lambda: recorder.writer.finished,
                             drained=lambda: recorder.writer.message_count,
@@ -459,19 +516,19 @@ class Runner:
             if not self._loop_end and self.last_stamp >= self.ticks * self.ts_ns:
                 self._loop_end = self._last_progress
                 self._poke()
-            elif self.changes and self.last_stamp >= self.changes[0].tick * self.ts_ns:
-                self._poke()  # a --set change is due
+            elif self._due():
+                self._poke()  # a --set change is due (real time)
 
         def on_ready(msg: Bool) -> None:
             self.recorder_ready = msg.data
             self._poke()
 
         def on_diagnostics(msg: DiagnosticArray) -> None:
-            for status in msg.status:
-                if status.message == HELD:
-                    values = {kv.key: kv.value for kv in status.values}
-                    self.held_tick = int(float(values['tick']))
-                    self._poke()  # the plant holds the tick of a --set change
+            if any(s.name == f'{PLANT}: servo loop' and s.message == HELD for s in msg.status):
+                # the plant holds a --set tick; the header stamp is its sim time (exact)
+                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                self.held_tick = stamp // self.ts_ns
+                self._poke()
         node.create_subscription(JointState, 'joint_states', on_state, LOOP_QOS, raw=True)
         node.create_subscription(DiagnosticArray, 'diagnostics', on_diagnostics, LATEST_QOS)
         ready_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -604,34 +661,51 @@ class Runner:
     def _apply_changes(self, node: Any, *, before_start: bool = False) -> None:
         """Send due scheduled changes through the target nodes' set_parameters services.
 
-        Lockstep, exact: the changes of tick 0 before the plant starts; those of tick T once
-        the plant holds T (``hold_at_tick``: T advanced to, not yet published), and then the
-        plant gets the next tick to hold (0: none), which releases T.  Every node has then
-        queued its change before it computes tick T, so the change applies from T as in
-        the engine, whatever the machine load.  Real time: once the monitor has seen tick T.
+        Before the start: the changes of tick 0, and (lockstep) ``hold_at_tick`` = the next
+        change's tick T.  Lockstep, exact: once the plant says it holds T (advanced to, not
+        yet published), the changes of T, then ``hold_at_tick`` = the next change's tick (0:
+        none), which releases T.  Every node has then queued its change before it computes
+        tick T, so the change applies from T as in the engine, whatever the machine load.
+        Real time: once the monitor has seen tick T (wherever the loop is then).
         """
+        if before_start:
+            while self.changes and self.changes[0].tick == 0:
+                self._send(node, self.changes.pop(0), 0)
+            if self.lockstep and self.changes:
+                self._hold(node, self.changes[0].tick)
+            return
         if not self.lockstep:
-            while self.changes and self.last_stamp >= self.changes[0].tick * self.ts_ns:
+            while self._due():
                 self._send(node, self.changes.pop(0), self.last_stamp // self.ts_ns)
             return
-        due = 0 if before_start else self.held_tick
-        if due is None or not self.changes or self.changes[0].tick != due:
-            return
-        while self.changes and self.changes[0].tick == due:
-            self._send(node, self.changes.pop(0), due)
-        if not before_start:
-            self.held_tick = None
-            self._send(node, ScheduledChange(due, PLANT, 'hold_at_tick', self._next_hold(due)))
+        held, self.held_tick = self.held_tick, None
+        if held is None or held != self._holding:
+            return  # nothing held, or a repeated report of a tick already released
+        self._last_progress = time.monotonic()  # serving a hold is progress
+        while self.changes and self.changes[0].tick == held:
+            self._send(node, self.changes.pop(0), held)
+        self._hold(node, self.changes[0].tick if self.changes else 0)
+        self._last_progress = time.monotonic()
 
-    def _next_hold(self, after: int) -> int:
-        """The first scheduled change's tick after tick ``after``, 0 if none."""
-        return next((c.tick for c in self.changes if c.tick > after), 0)
+    def _due(self) -> bool:
+        """Real time: the first scheduled change's tick has been seen."""
+        return (not self.lockstep and bool(self.changes)
+                and self.last_stamp >= self.changes[0].tick * self.ts_ns)
+
+    def _hold(self, node: Any, tick: int) -> None:
+        """Have the plant hold ``tick`` (0: none), which releases a tick it holds."""
+        self._holding = tick
+        self._send(node, ScheduledChange(tick, PLANT, 'hold_at_tick', tick))
 
     def _send(self, node: Any, change: ScheduledChange, tick: int | None = None) -> None:
         """Set one parameter through its node's set_parameters service; record it as
-        applied at ``tick`` (None: runner-internal, not recorded)."""
+        applied at ``tick`` (None: the runner's own hold, not a --set)."""
         reason = set_remote_parameter(node, f'{self.namespace}/{change.node}', change.name,
-                                      change.value, spin=lambda wake: self._spin(wake=wake))
+                                      change.value, spin=lambda wake: self._spin(wake=wake),
+                                      check=self._check, clients=self._clients)
+        if reason and tick is None:
+            raise ExperimentError(f'cannot set {PLANT}.hold_at_tick={change.value} (the '
+                                  f'runner holds a --set tick with it): {reason}')
         if reason:
             raise ExperimentError(f'--set {change}: refused: {reason}')
         if tick is not None:
@@ -712,7 +786,7 @@ def main(argv: list[str] | None = None) -> int:
                         affinity=args.affinity)
         result = runner.run()
         for tick, change in runner.applied:
-            print(f'{name}: set {change.node}.{change.name}={change.value} at tick {tick}')
+            print(f'{name}: set {change.target} at tick {tick}')
         rate = f'{result.ticks / result.loop_s:.0f} ticks/s' if result.loop_s else 'n/a'
         print(f'{name}: {result.ticks} ticks, loop {result.loop_s:.2f} s ({rate}), '
               f'{result.wall_s:.2f} s with start-up and checks -> {result.bag}', flush=True)

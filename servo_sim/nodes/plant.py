@@ -3,11 +3,14 @@
 lockstep (default): publishes ``/clock``, ``joint_states`` and ``motor_state`` for tick k and
 advances to k+1 only when ``drive_command`` stamped t_k has arrived (deterministic).  A
 command that does not arrive within ``stall_timeout`` is reported (log + diagnostics).
+``hold_at_tick`` = T: advance to T but keep it unpublished until the parameter is set again,
+so that changes set meanwhile on any node apply exactly from T (``experiment --set``).
 
 realtime: a deadline-sleep loop in its own thread advances every Ts of wall time with the
 latest command (ZOH); late periods are caught up, not skipped, and counted as deadline
 misses.  Loop latency = wall time from publishing tick k to receiving the command stamped
-t_k.  Both modes publish ``diagnostics`` once a second.
+t_k.  Both modes publish ``diagnostics`` once a second, and at once when the run ends or
+a tick is held.
 """
 
 from __future__ import annotations
@@ -59,6 +62,8 @@ class PlantNode(Node):
         self._requested_at = 0.0
         self.done = False
         self.held = False  # lockstep: tick k advanced to but kept back (hold_at_tick)
+        self._hold_at = values['hold_at_tick']
+        self._held_since = 0.0
         self.disturbance = 0.0
         self.latest_command = 0.0
         self.deadline_misses = 0
@@ -90,12 +95,14 @@ class PlantNode(Node):
             JointState, 'disturbance', self._on_disturbance, LATEST_QOS, raw=True)
         self.start_srv = self.create_service(Trigger, '~/start', self._on_start)
         self.timer = self.create_timer(_HOUSEKEEPING_S, self._housekeeping)
+        self.add_post_set_parameters_callback(self._after_set)
 
     # -- parameters ----------------------------------------------------------------------
     def _set(self, name: str, value: Any) -> None:
         if name == 'duration':
             self.total_ticks = self._ticks_of(value)
         elif name == 'hold_at_tick':
+            self._hold_at = value
             if self.held:
                 self.held = False
                 self.get_logger().info(f'released tick {self.k}')
@@ -196,15 +203,18 @@ class PlantNode(Node):
         if not self.lockstep:
             self.latest_command = volts
             return
-        if not self.started or self.done or stamp != self.k * self.ts_ns:
+        if not self.started or self.done or self.held or stamp != self.k * self.ts_ns:
             return
+        self._last_progress = time.monotonic()
+        if self.stalled:
+            self.stalled = False
+            self.get_logger().info(f'resumed at tick {self.k}')
         self.params.apply_pending()
-        if self.total_ticks and self.k >= self.total_ticks:
-            self._finish()  # a shorter duration, set at run time: no tick past it
-            return
+        if self._past_end():
+            return  # a shorter duration, set at run time: no tick past it
         self.plant.advance(volts, self.ts_ns, self.disturbance)
         self.k += 1
-        if self.k == self.params.values['hold_at_tick']:
+        if self.k == self._hold_at:
             self._hold()
         else:
             self._emit()
@@ -214,18 +224,30 @@ class PlantNode(Node):
         self._published_at[self.k] = time.monotonic_ns()
         self._publish_state()
         self._last_progress = time.monotonic()
-        if self.stalled:
-            self.stalled = False
-            self.get_logger().info(f'resumed at tick {self.k}')
-        if self.total_ticks and self.k >= self.total_ticks:
+        self._past_end()
+
+    def _past_end(self) -> bool:
+        """True once tick k is the last of ``duration``; finishes the run (once)."""
+        if not (self.total_ticks and self.k >= self.total_ticks):
+            return False
+        if not self.done:
             self._finish()
+        return True
 
     def _hold(self) -> None:
-        """Keep tick k unpublished until ``hold_at_tick`` changes: parameters set meanwhile,
-        on any node, apply exactly from tick k (the loop computes nothing without it)."""
+        """Keep tick k unpublished until ``hold_at_tick`` is set again: parameters set
+        meanwhile, on any node, apply exactly from tick k (the loop computes nothing
+        without it)."""
         self.held = True
-        self.get_logger().info(f'holding tick {self.k} until hold_at_tick changes')
+        self._held_since = time.monotonic()
+        self.get_logger().info(f'holding tick {self.k} until hold_at_tick is set again')
         self._publish_diagnostics()
+
+    def _after_set(self, parameters: list[Any]) -> None:
+        """Between ticks, a change counts at once: before the start (``autostart`` too) and
+        while a tick is held (a new ``hold_at_tick`` releases it)."""
+        if not self.started or self.held:
+            self.params.apply_pending()
 
     def _finish(self) -> None:
         """Log and publish the final diagnostics, right after the last tick's state (so a
@@ -237,7 +259,6 @@ class PlantNode(Node):
     def _housekeeping(self) -> None:
         now = time.monotonic()
         if not self.started:
-            self.params.apply_pending()  # no tick yet: a change (autostart too) counts now
             if self._start_requested:
                 self.request_start()
             elif (self.params.values['autostart']
@@ -246,7 +267,11 @@ class PlantNode(Node):
                 self.request_start()
             return
         if self.held:
-            self.params.apply_pending()  # a change of hold_at_tick releases the tick
+            if now - self._held_since > self.params.values['stall_timeout']:
+                self._held_since = math.inf  # warn once per hold
+                self.get_logger().warning(
+                    f'holding tick {self.k} for more than {self.params.values["stall_timeout"]:g}'
+                    f' s: set hold_at_tick again (0: never hold) to release it')
         elif (self.lockstep and not self.done and not self.stalled
                 and now - self._last_progress > self.params.values['stall_timeout']):
             self.stalled = True
@@ -276,9 +301,8 @@ class PlantNode(Node):
             self._period_ns.append(now - last)
             last = now
             self.params.apply_pending()
-            if self.total_ticks and self.k >= self.total_ticks:
-                self._finish()  # a shorter duration, set at run time
-                break
+            if self._past_end():
+                break  # a shorter duration, set at run time
             self.plant.advance(self.latest_command, period, self.disturbance)
             self.k += 1
             self._published_at[self.k] = clock()
@@ -287,9 +311,8 @@ class PlantNode(Node):
                 self._published_at.popitem(last=False)
             self._publish_state()
             next_deadline += period
-            if self.total_ticks and self.k >= self.total_ticks:
-                self._finish()  # from this thread: before the loop's last outputs arrive
-                break
+            if self._past_end():
+                break  # finished from this thread: before the loop's last outputs arrive
 
     def statistics(self) -> dict[str, float]:
         """Real-time figures: deadline misses, period and latency percentiles [us]."""
@@ -310,8 +333,7 @@ class PlantNode(Node):
         status = DiagnosticStatus(
             level=DiagnosticStatus.ERROR if self.stalled else DiagnosticStatus.OK,
             name=f'{self.get_name()}: servo loop', hardware_id=self.names[0],
-            message=('stalled: waiting for drive_command' if self.stalled
-                     else HELD if self.held
+            message=(HELD if self.held else 'stalled: waiting for drive_command' if self.stalled
                      else 'finished' if self.done else 'running' if self.started
                      else 'waiting to start'))
         status.values = [KeyValue(key='mode', value=self.params.values['mode'])] + [

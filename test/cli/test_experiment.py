@@ -93,6 +93,7 @@ def test_a_bad_duration_is_refused(duration, tmp_path):
 @pytest.mark.parametrize('text, fragment', [
     ('10:p_controller.kp=[', 'expected TICK:NODE.NAME=VALUE'),     # not YAML
     ('ten:p_controller.kp=30.0', 'expected TICK:NODE.NAME=VALUE'),
+    ('-5:p_controller.kp=30.0', 'expected TICK:NODE.NAME=VALUE with a tick >= 0'),
     ('10:p_controller=30.0', 'expected TICK:NODE.NAME=VALUE'),
     ('10:p_controller.kq=30.0', "parameter p_controller.'kq' does not exist"),
     ('10:lead_compensator.t2=-1.0', "parameter 'lead_compensator.t2': -1.0 is not allowed"),
@@ -219,3 +220,76 @@ def test_a_short_recording_is_reported_with_its_ticks_per_topic(tmp_path):
     with pytest.raises(ExperimentError, match=r'recorded 3 ticks, expected 4 '
                        r'\(joint_states 4 messages, 3 ticks 0\.\.2\)'):
         runner._evaluate(0.0)
+
+
+def _scheduled(tmp_path, texts, **kwargs):
+    """A Runner with ``--set`` changes ``texts`` whose service calls are recorded, not sent."""
+    name, config = load('backlash')
+    runner = Runner(name=name, config=config, out=tmp_path / 'bag', duration=1.0,
+                    changes=tuple(ScheduledChange.parse(t) for t in texts), **kwargs)
+    sent = []
+    runner._send = lambda node, change, tick=None: sent.append(
+        (tick, change.node, change.name, change.value))
+    return runner, sent
+
+
+def test_lockstep_changes_are_sent_while_their_tick_is_held(tmp_path):
+    """Tick-0 changes and the first hold before the start; then, for each tick the plant
+    reports held, its changes and the next hold (the last one 0: none), which releases it."""
+    runner, sent = _scheduled(tmp_path, ['0:p_controller.kp=12.0', '700:plant.load_torque=0.1',
+                                         '500:lead_compensator.enabled=true',
+                                         '500:p_controller.kp=20.0', '501:p_controller.kp=25.0',
+                                         '1000:p_controller.kp=30.0'])
+    runner._apply_changes(None, before_start=True)
+    assert sent == [(0, 'p_controller', 'kp', 12.0), (None, 'plant', 'hold_at_tick', 500)]
+    sent.clear()
+    runner._apply_changes(None)                      # nothing held yet: nothing sent
+    runner.held_tick = 499                           # not the tick asked for: ignored
+    runner._apply_changes(None)
+    assert sent == []
+    for held, expected in [
+            (500, [(500, 'lead_compensator', 'enabled', True), (500, 'p_controller', 'kp', 20.0),
+                   (None, 'plant', 'hold_at_tick', 501)]),
+            (500, []),                               # a repeated report of a released tick
+            (501, [(501, 'p_controller', 'kp', 25.0), (None, 'plant', 'hold_at_tick', 700)]),
+            (700, [(700, 'plant', 'load_torque', 0.1), (None, 'plant', 'hold_at_tick', 1000)]),
+            (1000, [(1000, 'p_controller', 'kp', 30.0), (None, 'plant', 'hold_at_tick', 0)])]:
+        runner.held_tick = held
+        runner._apply_changes(None)
+        assert sent == expected, held
+        sent.clear()
+    assert runner.changes == [] and runner.held_tick is None
+
+
+def test_realtime_changes_are_sent_once_their_tick_is_seen(tmp_path):
+    runner, sent = _scheduled(tmp_path, ['0:p_controller.kp=12.0', '300:p_controller.kp=20.0'],
+                              mode='realtime')
+    runner._apply_changes(None, before_start=True)
+    assert sent == [(0, 'p_controller', 'kp', 12.0)]         # no hold in real time
+    runner.last_stamp = 299 * runner.ts_ns
+    runner._apply_changes(None)
+    runner.last_stamp = 302 * runner.ts_ns                     # the loop ran on meanwhile
+    runner._apply_changes(None)
+    assert sent[1:] == [(302, 'p_controller', 'kp', 20.0)]
+
+
+@pytest.mark.parametrize('text, fragment', [
+    ('1001:p_controller.kp=20.0', "tick 1001 is after the run's last tick 1000"),
+    ('10:experiment.duration=2.0', 'experiment is not a node of the graph'),
+    ('10:plant.duration=0.5', 'the runner sets plant.duration itself'),
+    ('10:plant.autostart=true', 'the runner sets plant.autostart itself'),
+    ('10:plant.hold_at_tick=20', 'the runner sets plant.hold_at_tick itself'),
+])
+def test_a_set_the_runner_cannot_honour_is_refused_before_the_run(text, fragment, tmp_path):
+    with pytest.raises(ExperimentError, match=re.escape(f'--set {text}: {fragment}')):
+        _scheduled(tmp_path, [text])
+
+
+def test_a_run_file_never_holds_the_plant(tmp_path):
+    """hold_at_tick is set at run time only: a run file reused elsewhere (launch,
+    --params-file) must not leave a plant held with nobody to release it."""
+    from servo_sim.cli.experiment import write_run_file
+    runner, _ = _scheduled(tmp_path, ['500:p_controller.kp=20.0'])
+    from servo_sim.params import load_config
+    config = load_config(write_run_file(runner.config, name='backlash'))
+    assert config['plant']['hold_at_tick'] == 0

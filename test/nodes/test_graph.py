@@ -80,7 +80,8 @@ def test_runtime_swap_equals_engine(mode, ros_env, tmp_path):
                           ros_env)
     assert done.returncode == 0, done.stderr
     for c in SWAPS:
-        assert f'backlash: set {c.node}.{c.name}={c.value} at tick {c.tick}\n' in done.stdout
+        shown = str(c.value).lower() if isinstance(c.value, bool) else c.value
+        assert f'backlash: set {c.node}.{c.name}={shown} at tick {c.tick}\n' in done.stdout
     recorded = read_trace(out)
     differs = np.nonzero(recorded['u_lead'] != recorded['u_controller'])[0]
     assert differs.size and differs[0] == 800, 'the lead compensator was not enabled at 800'
