@@ -194,7 +194,8 @@ def test_bad_runtime_parameter_is_refused_and_node_keeps_running(ros_env):
 
 def test_plant_parameters_take_effect_before_and_during_the_run(ros_env):
     """``autostart`` set true on a waiting plant starts it (no tick yet: a change counts at
-    once); a ``duration`` shorter than the time run so far ends the run at the next tick.
+    once); a ``duration`` shorter than the time run so far ends the run at the next tick
+    (the test sees that within two ticks of its set: the answer may trail the plant).
     The test node is the loop: it answers every tick with a command."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
