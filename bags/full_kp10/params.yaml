@@ -1,4 +1,4 @@
-# servo_sim run file of 'full_kp10': every parameter of every node
+# servo_sim run file of 'full_kp10' (experiment): every parameter of every node
 /**/plant:
   ros__parameters:
     rate_hz: 1000.0
@@ -37,6 +37,7 @@
     duration: 5.0
     autostart: false
     stall_timeout: 5.0
+    hold_at_tick: 0
 /**/encoder:
   ros__parameters:
     rate_hz: 1000.0
