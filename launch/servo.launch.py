@@ -68,8 +68,8 @@ def run_file(preset, *, duration, mode, output, namespace):
         run = run_config(config, name=name, out=Path(output or Path('bags') / name).absolute(),
                          duration=run_duration(config, seconds), mode=mode or None)
         run[PLANT]['autostart'] = True  # no runner here to call ~/start
-        return str(write_run_file(run, name=name, by='servo.launch.py')), \
-            graph_namespace(namespace)
+        ns = graph_namespace(namespace)  # checked before anything is written
+        return str(write_run_file(run, name=name, by='servo.launch.py')), ns
     except ServoSimError as err:
         raise RuntimeError(f'servo.launch.py: {err}') from err
 

@@ -208,7 +208,8 @@ _PLANT = (
     _b('autostart', True, 'Start as soon as drive_command has a publisher and joint_states a '
        'subscriber; false: wait for the ~/start service (std_srvs/Trigger).'),
     _f('stall_timeout', 5.0, 's', 'Lockstep: warn and report a stall when the command of a '
-       'tick has not arrived after this wall time.', low=0.0, low_open=True),
+       'tick has not arrived after this wall time (and warn once when a tick has been held '
+       'this long).', low=0.0, low_open=True),
     Param('hold_at_tick', int, 0, 'tick', 'Lockstep: after advancing to this tick, keep it '
           'unpublished (the loop waits) until this parameter is set again, so that '
           'parameters set meanwhile, on any node, apply exactly from this tick '

@@ -338,3 +338,4 @@ def test_launch_file_refuses_bad_arguments_with_one_line(given, fragment, monkey
         _launch(monkeypatch, tmp_path, **given)
     assert str(info.value).startswith(f'servo.launch.py: {fragment}'), str(info.value)
     assert '\n' not in str(info.value)
+    assert not (tmp_path / 'bag').exists()  # refused before any run file is written

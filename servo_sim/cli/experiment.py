@@ -707,7 +707,7 @@ class Runner:
             raise ExperimentError(f'cannot set {PLANT}.hold_at_tick={change.value} (the '
                                   f'runner holds a --set tick with it): {reason}')
         if reason:
-            raise ExperimentError(f'--set {change}: refused: {reason}')
+            raise ExperimentError(f'--set {change}: failed: {reason}')
         if tick is not None:
             self.applied.append((tick, change))
 

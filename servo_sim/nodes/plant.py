@@ -103,6 +103,10 @@ class PlantNode(Node):
             self.total_ticks = self._ticks_of(value)
         elif name == 'hold_at_tick':
             self._hold_at = value
+            if value and not self.held and (not self.lockstep or value <= self.k):
+                why = ('real time holds no tick' if not self.lockstep
+                       else f'the plant is at tick {self.k} already')
+                self.get_logger().warning(f'hold_at_tick {value} will not hold: {why}')
             if self.held:
                 self.held = False
                 self.get_logger().info(f'released tick {self.k}')
@@ -246,7 +250,7 @@ class PlantNode(Node):
     def _after_set(self, parameters: list[Any]) -> None:
         """Between ticks, a change counts at once: before the start (``autostart`` too) and
         while a tick is held (a new ``hold_at_tick`` releases it)."""
-        if not self.started or self.held:
+        if not self.started or self.held:  # held: lockstep only (no real-time thread)
             self.params.apply_pending()
 
     def _finish(self) -> None:

@@ -62,11 +62,14 @@ def test_a_run_that_ends_before_the_step_says_so(ros_env, tmp_path):
 
 
 #: --set changes of the swap test: before the start, two at one tick (a block and the plant),
-#: one later; the engine applies each before its tick is computed
+#: one at the next tick, one later, one at the last tick; the engine applies each before its
+#: tick is computed
 SWAPS = (Change(0, 'p_controller', 'kp', 12.0),
          Change(800, 'lead_compensator', 'enabled', True),
          Change(800, 'plant', 'load_torque', 0.02),
-         Change(1100, 'p_controller', 'kp', 20.0))
+         Change(801, 'p_controller', 'kp', 18.0),       # the next tick
+         Change(1100, 'p_controller', 'kp', 20.0),
+         Change(1500, 'p_controller', 'kp', 25.0))      # the run's last tick
 
 
 @pytest.mark.parametrize('mode', [[], ['--single-process']], ids=['processes', 'single'])
