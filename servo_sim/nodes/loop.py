@@ -34,15 +34,30 @@ class TickInputs:
         self.trigger = trigger
         self._by_stamp: dict[int, dict[str, Any]] = {}
         self._latest: dict[str, Any] = {}
+        self.done_ns = -1  # lockstep: the newest tick returned [ns]
+        self.restarted = False  # lockstep: tick 0 came again after later ticks (a new run)
 
     def put(self, name: str, stamp_ns: int, value: Any) -> tuple[Any, ...] | None:
-        """Store one input; return all inputs of a tick when it is complete."""
+        """Store one input; return all inputs of a tick when it is complete.
+
+        Lockstep: each tick is returned once.  An input stamped at or before the newest tick
+        returned is dropped (a tick again: a restarted upstream node's transient-local
+        history, a second graph), except tick 0 after later ticks: a new run (a restarted
+        plant, ``replay --loop``), which sets ``restarted`` and starts afresh.
+        """
         if not self.lockstep:
             self._latest[name] = value
             if name != self.trigger or len(self._latest) < len(self.names):
                 return None
             return tuple(self._latest[n] for n in self.names)
+        if stamp_ns <= self.done_ns:
+            if stamp_ns != 0 or self.done_ns == 0:
+                return None
+            self._by_stamp.clear()
+            self.done_ns = -1
+            self.restarted = True
         if len(self.names) == 1:
+            self.done_ns = stamp_ns
             return (value,)
         slot = self._by_stamp.setdefault(stamp_ns, {})
         slot[name] = value
@@ -50,6 +65,7 @@ class TickInputs:
             return None
         for stamp in [s for s in self._by_stamp if s <= stamp_ns]:
             del self._by_stamp[stamp]
+        self.done_ns = stamp_ns
         return tuple(slot[n] for n in self.names)
 
 
@@ -82,6 +98,12 @@ class BlockNode(Node):
     def _set(self, name: str, value: Any) -> None:
         self.block.set(name, value)
 
+    def _restart(self) -> None:
+        """Tick 0 again (a new run): the block starts from its initial state."""
+        self.ticks.restarted = False
+        self.block = self.block_class(self.params.values)
+        self.get_logger().info('tick 0 again: a new run, the block state starts afresh')
+
     def _on_message(self, topic: str, data: bytes) -> None:
         try:
             msg = decode_joint_state(data)
@@ -90,6 +112,8 @@ class BlockNode(Node):
             ready = self.ticks.put(topic, msg.stamp_ns, msg)
             if ready is None:
                 return
+            if self.ticks.restarted:
+                self._restart()
             self.params.apply_pending()
             out = self.compute(msg.stamp_ns, *ready)
         except (MessageError, IndexError) as err:

@@ -607,6 +607,30 @@ def test_bad_message_is_dropped_and_the_node_keeps_running(ros_env):
             'finite (nan or inf)') in stderr
 
 
+def test_a_tick_again_is_dropped_and_tick_0_again_starts_afresh(ros_env):
+    """Lockstep: the encoder (its velocity is a backward difference: it has state) computes
+    each tick once; tick 1 again is dropped, so tick 3 differs from tick 2, not from the
+    repeat; tick 0 after later ticks is a new run, measured from a fresh encoder."""
+    from servo_sim.core.blocks import Encoder
+    from servo_sim.core.cdr import encode_joint_state
+
+    def state(k: int, theta: float) -> bytes:
+        return encode_joint_state(stamp_ns=k * 1_000_000, names=('joint1',),
+                                  position=(theta,), velocity=(0.0,))
+    sent = [(0, 0.1), (1, 0.2), (2, 0.3), (1, 0.9), (3, 0.5), (0, 0.7), (1, 0.8)]
+    got, stderr = _feed([exe('encoder'), '--ros-args', '-p', 'counts_per_revolution:=4096'],
+                        ros_env, 'joint_states', 'measured_joint_states',
+                        [state(k, theta) for k, theta in sent], 6)
+    params = {**defaults('encoder'), 'counts_per_revolution': 4096}
+    first, second = Encoder(params), Encoder(params)
+    expected = [first.measure(t, 0.0) for t in (0.1, 0.2, 0.3, 0.5)] + \
+        [second.measure(t, 0.0) for t in (0.7, 0.8)]
+    assert [m.stamp_ns // 1_000_000 for m in got] == [0, 1, 2, 3, 0, 1]
+    np.testing.assert_allclose([(m.position[0], m.velocity[0]) for m in got], expected,
+                               rtol=1e-12, atol=0)
+    assert 'tick 0 again: a new run, the block state starts afresh' in stderr
+
+
 def test_a_non_finite_command_is_dropped_by_the_plant(ros_env):
     """Once tick 0 is out, a nan/inf drive command for it is refused; the good one advances
     the plant exactly as the model core does (its state is not poisoned)."""

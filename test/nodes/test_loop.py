@@ -1,0 +1,53 @@
+"""servo_sim.nodes.loop.TickInputs: which inputs make a tick (lockstep and real time)."""
+
+from __future__ import annotations
+
+import pytest
+
+from servo_sim.nodes.loop import TickInputs
+
+
+def _feed(inputs: TickInputs, messages: list[tuple[str, int]]) -> list[tuple[int, bool]]:
+    """(stamp, restarted) of every tick ``put`` returns; the value is the stamp."""
+    out = []
+    for name, stamp in messages:
+        ready = inputs.put(name, stamp, stamp)
+        if ready is not None:
+            out.append((ready[0], inputs.restarted))
+            inputs.restarted = False
+    return out
+
+
+@pytest.mark.parametrize('stamps, ticks', [
+    ([0, 1, 2, 3], [0, 1, 2, 3]),
+    ([0, 1, 2, 1, 2, 3], [0, 1, 2, 3]),                  # a tick again: dropped
+    ([0, 0, 1], [0, 1]),                                 # tick 0 twice is not a new run
+    ([0, 5, 3, 6], [0, 5, 6]),                           # an older tick: dropped
+])
+def test_one_input_returns_each_tick_once(stamps, ticks):
+    inputs = TickInputs(['a'], lockstep=True, trigger='a')
+    assert _feed(inputs, [('a', s) for s in stamps]) == [(t, False) for t in ticks]
+
+
+def test_tick_0_after_later_ticks_is_a_new_run():
+    inputs = TickInputs(['a'], lockstep=True, trigger='a')
+    got = _feed(inputs, [('a', s) for s in (0, 1, 2, 0, 1, 1, 2)])
+    assert got == [(0, False), (1, False), (2, False), (0, True), (1, False), (2, False)]
+
+
+def test_two_inputs_make_a_tick_once_both_arrived_and_only_once():
+    inputs = TickInputs(['a', 'b'], lockstep=True, trigger='a')
+    messages = [('a', 0), ('b', 0), ('b', 1), ('a', 1),
+                ('a', 1), ('b', 1),                      # tick 1 again: no slot, no tick
+                ('a', 2), ('b', 2),
+                ('a', 0), ('b', 0)]                      # a new run
+    assert _feed(inputs, messages) == [(0, False), (1, False), (2, False), (0, True)]
+    assert inputs._by_stamp == {}                        # nothing left waiting
+
+
+def test_real_time_computes_on_the_trigger_with_the_latest_other_input():
+    inputs = TickInputs(['a', 'b'], lockstep=False, trigger='a')
+    assert inputs.put('a', 0, 'a0') is None              # b not seen yet
+    assert inputs.put('b', 0, 'b0') is None              # not the trigger
+    assert inputs.put('a', 1, 'a1') == ('a1', 'b0')
+    assert inputs.put('a', 1, 'a1 again') == ('a1 again', 'b0')   # no de-duplication
