@@ -60,7 +60,8 @@ def test_benchmark_quick_prints_every_section(tmp_path: Path) -> None:
         assert NUMBER.search(body), f'no figures in section:\n{text[begin:end]}'
     for label in ('engine.simulate', 'Plant.advance', 'substeps', '--single-process',
                   'separate processes', 'deadline misses', 'period p99',
-                  'loop latency', 'BagWriter.write'):
+                  'loop latency', 'BagWriter.write', 'JointState decode',
+                  'JointState encode'):
         assert label in text, f'{label!r} missing:\n{text}'
 
     data = json.loads(out.read_text())
@@ -85,6 +86,8 @@ def test_benchmark_quick_prints_every_section(tmp_path: Path) -> None:
     assert _finite(realtime['sleep_loop']['period_p99_us'])
     assert realtime['rcl_timer']['expected'] > 0
     assert data['recorder']['bagwriter_msgs_per_s'] > 0
+    for key in ('decode_us', 'encode_layout_us', 'encode_generic_us', 'rclpy_serialize_us'):
+        assert _finite(data['recorder'][key]) and data['recorder'][key] > 0, key
 
     # no node or ring process of this run outlives it
     tag = f'bench_{_pid_of(text)}_'

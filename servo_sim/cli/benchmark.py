@@ -885,6 +885,12 @@ def bench_recorder(report: Report, settings: Settings, trace: engine.Trace,
     report.row('JointState decode (servo_sim.core.cdr)', f'{_num(ours)} us',
                f'rclpy deserialize {_num(theirs)} us', f'{_num(theirs / ours)} x',
                'why the nodes subscribe raw')
+    layout, generic, rclpy_us = codec_encode_us()
+    out.update(encode_layout_us=layout, encode_generic_us=generic,
+               rclpy_serialize_us=rclpy_us)
+    report.row('JointState encode (core.cdr.joint_state_encoder)', f'{_num(layout)} us',
+               f'encode_joint_state {_num(generic)} us, rclpy serialize {_num(rclpy_us)} us',
+               f'{_num(generic / layout)} x', "the nodes' path: one layout built once")
 
 
 def codec_decode_us(messages: list[tuple[int, bytes, int]], count: int = 20000
@@ -903,6 +909,32 @@ def codec_decode_us(messages: list[tuple[int, bytes, int]], count: int = 20000
     for _ in range(count):
         deserialize_message(data, JointState)
     return ours, (time.perf_counter() - start) / count * 1e6
+
+
+def codec_encode_us(count: int = 20000) -> tuple[float, float, float]:
+    """Mean encode time [us] of the plant's joint_states (1 joint, position and velocity):
+    the layout encoder the nodes use, the generic encode_joint_state, rclpy's
+    serialize_message of a prebuilt message (same bytes, :mod:`test.core.test_cdr`)."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from servo_sim.core.cdr import encode_joint_state, joint_state_encoder
+    names = ('joint1',)
+    encode = joint_state_encoder(names=names, position=1, velocity=1)
+    position, velocity = (0.5,), (-1.25,)
+    start = time.perf_counter()
+    for k in range(count):
+        encode(k, position, velocity)
+    layout = (time.perf_counter() - start) / count * 1e6
+    start = time.perf_counter()
+    for k in range(count):
+        encode_joint_state(stamp_ns=k, names=names, position=position, velocity=velocity)
+    generic = (time.perf_counter() - start) / count * 1e6
+    msg = JointState(name=list(names), position=list(position), velocity=list(velocity))
+    start = time.perf_counter()
+    for _ in range(count):
+        serialize_message(msg)
+    return layout, generic, (time.perf_counter() - start) / count * 1e6
 
 
 # -- main ----------------------------------------------------------------------------------

@@ -21,13 +21,13 @@ from __future__ import annotations
 from math import isfinite as _isfinite
 from struct import error as StructError
 from struct import Struct
-from typing import Dict, NamedTuple, Sequence, Tuple
+from typing import Callable, Dict, NamedTuple, Sequence, Tuple
 
 from servo_sim.errors import CdrError
 
 __all__ = [
     'CdrError', 'ENCAPSULATION_HEADER', 'JointStateData', 'decode_clock', 'decode_joint_state',
-    'encode_clock', 'encode_joint_state',
+    'encode_clock', 'encode_joint_state', 'joint_state_encoder',
 ]
 
 ENCAPSULATION_HEADER = b'\x00\x01\x00\x00'
@@ -45,6 +45,7 @@ _stamp_len_from = _STAMP_LEN.unpack_from
 _CLOCK = Struct('<4siI')             # header, sec, nanosec
 _clock_pack = _CLOCK.pack
 _clock_from = _CLOCK.unpack_from
+_tuple_new = tuple.__new__
 
 
 class JointStateData(NamedTuple):
@@ -155,6 +156,45 @@ def encode_joint_state(*, stamp_ns: int, frame_id: str = '', names: Sequence[str
         raise CdrError(f'JointState arrays must hold floats: {err}') from err
 
 
+def joint_state_encoder(*, names: Sequence[str], frame_id: str = '', position: int = 0,
+                        velocity: int = 0, effort: int = 0) -> Callable[..., bytes]:
+    """``encode(stamp_ns, position=(), velocity=(), effort=())`` for one fixed layout.
+
+    ``names``, ``frame_id`` and the array lengths ``position``, ``velocity``, ``effort`` are
+    fixed here; ``encode`` returns the same bytes as :func:`encode_joint_state` with them, in
+    about half its time (the loop nodes publish one layout each).  ``encode`` raises CdrError
+    on arrays of other lengths, a stamp outside int32 seconds or a value that is not a number.
+    """
+    names = tuple(names)
+    counts = (position, velocity, effort)
+    try:
+        st, const, _ = _build_encoder(frame_id, names, *counts)
+    except (AttributeError, TypeError) as err:
+        raise CdrError(f'frame_id and names must be str: {err}') from err
+    pack, header, divide = st.pack, ENCAPSULATION_HEADER, divmod
+
+    def encode(stamp_ns: int, position: Sequence[float] = (), velocity: Sequence[float] = (),
+               effort: Sequence[float] = ()) -> bytes:
+        """Serialized JointState [CDR]: stamp [ns], position [rad], velocity [rad/s],
+        effort [N*m or V]."""
+        try:
+            sec, nsec = divide(stamp_ns, _NS_PER_S)
+            got = (len(position), len(velocity), len(effort))
+            if got == counts and sec.__class__ is int:
+                return pack(header, sec, nsec, *const, got[0], *position, got[1], *velocity,
+                            got[2], *effort)
+        except (StructError, TypeError):
+            pass
+        # the slow path names what is wrong
+        if (len(position), len(velocity), len(effort)) != counts:
+            raise CdrError(f'JointState arrays of lengths {len(position)}, {len(velocity)}, '
+                           f'{len(effort)} given to an encoder of {counts}')
+        return encode_joint_state(stamp_ns=stamp_ns, frame_id=frame_id, names=names,
+                                  position=position, velocity=velocity, effort=effort)
+
+    return encode
+
+
 # --- JointState decoder ---------------------------------------------------------------------
 
 _DOUBLES: Dict[int, Struct] = {}
@@ -258,8 +298,8 @@ def decode_joint_state(data: bytes) -> JointStateData:
             i = 2 + n_pos
             j = i + 1 + n_vel
             if v[i] == n_vel and v[j] == n_eff:
-                return JointStateData(v[0] * _NS_PER_S + v[1], frame_id, names, v[2:i],
-                                      v[i + 1:j], v[j + 1:])
+                return _tuple_new(JointStateData, (v[0] * _NS_PER_S + v[1], frame_id, names,
+                                                   v[2:i], v[i + 1:j], v[j + 1:]))
     _check_header(data, 'JointState')
     try:
         msg, prefix_end, counts = _decode_slow(data)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from servo_sim.core.blocks import Encoder
-from servo_sim.core.cdr import JointStateData, encode_joint_state
+from servo_sim.core.cdr import JointStateData
 from servo_sim.nodes.loop import BlockNode
 from servo_sim.nodes.runtime import main_for
 from servo_sim.params import ENCODER
@@ -16,11 +16,11 @@ class EncoderNode(BlockNode):
     block_class = Encoder
     inputs = ('joint_states',)
     output = 'measured_joint_states'
+    output_layout = (1, 1, 0)
 
     def compute(self, stamp_ns: int, state: JointStateData) -> bytes:
         theta, omega = self.block.measure(state.position[0], state.velocity[0])
-        return encode_joint_state(stamp_ns=stamp_ns, names=self.joint_names,
-                                  position=(theta,), velocity=(omega,))
+        return self.encode(stamp_ns, (theta,), (omega,))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -17,7 +17,7 @@ from typing import Any
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from servo_sim.core.cdr import JointStateData, decode_joint_state, encode_joint_state
+from servo_sim.core.cdr import decode_joint_state, joint_state_encoder, JointStateData
 from servo_sim.errors import MessageError
 from servo_sim.nodes.runtime import LOOP_QOS, raw_publish, SchemaParameters, reject
 
@@ -59,12 +59,15 @@ class TickInputs:
         if len(self.names) == 1:
             self.done_ns = stamp_ns
             return (value,)
-        slot = self._by_stamp.setdefault(stamp_ns, {})
+        by_stamp = self._by_stamp
+        slot = by_stamp.setdefault(stamp_ns, {})
         slot[name] = value
         if len(slot) < len(self.names):
             return None
-        for stamp in [s for s in self._by_stamp if s <= stamp_ns]:
-            del self._by_stamp[stamp]
+        del by_stamp[stamp_ns]
+        if by_stamp:  # incomplete older ticks (lockstep has one in flight): never complete
+            for stamp in [s for s in by_stamp if s < stamp_ns]:
+                del by_stamp[stamp]
         self.done_ns = stamp_ns
         return tuple(slot[n] for n in self.names)
 
@@ -73,19 +76,25 @@ class BlockNode(Node):
     """A node around one block of :mod:`servo_sim.core.blocks`.
 
     Subclasses set ``schema_node``, ``block_class``, ``inputs`` (topic names, the first is the
-    trigger in realtime mode) and ``output`` and implement :meth:`compute`.
+    trigger in realtime mode), ``output`` and, unless it is a command (one effort),
+    ``output_layout`` (its position, velocity and effort lengths), and implement
+    :meth:`compute`; ``encode(stamp_ns, position, velocity, effort)`` serializes the output.
     """
 
     schema_node = ''
     block_class: type = object
     inputs: tuple[str, ...] = ()
     output = ''
+    output_layout = (0, 0, 1)
 
     def __init__(self, node_name: str | None = None, **kwargs: Any) -> None:
         super().__init__(node_name or self.schema_node, **kwargs)
         self.params = SchemaParameters(self, self.schema_node, on_change=self._set)
         self.block = self.block_class(self.params.values)
         self.joint_names = (self.params.values['joint_name'],)
+        n_pos, n_vel, n_eff = self.output_layout
+        self.encode = joint_state_encoder(names=self.joint_names, position=n_pos,
+                                          velocity=n_vel, effort=n_eff)
         lockstep = self.params.values['mode'] == 'lockstep'
         self.ticks = TickInputs(self.inputs, lockstep=lockstep, trigger=self.inputs[0])
         self.publisher = self.create_publisher(JointState, self.output, LOOP_QOS)
@@ -127,5 +136,4 @@ class BlockNode(Node):
 
     def command(self, stamp_ns: int, volts: float) -> bytes:
         """Serialized command message: effort[0] = ``volts`` [V]."""
-        return encode_joint_state(stamp_ns=stamp_ns, names=self.joint_names, position=(),
-                                  effort=(volts,))
+        return self.encode(stamp_ns, effort=(volts,))

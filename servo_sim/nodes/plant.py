@@ -28,7 +28,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from servo_sim.core.cdr import decode_joint_state, encode_clock, encode_joint_state
+from servo_sim.core.cdr import decode_joint_state, encode_clock, joint_state_encoder
 from servo_sim.core.plant import Plant
 from servo_sim.errors import MessageError
 from servo_sim.nodes.runtime import (LATEST_QOS, LOOP_QOS, main_for, raw_publish,
@@ -56,6 +56,8 @@ class PlantNode(Node):
         self.total_ticks = self._ticks_of(values['duration'])
         self.lockstep = values['mode'] == 'lockstep'
         self.names = (values['joint_name'],)
+        self._state = joint_state_encoder(names=self.names, position=1, velocity=1)
+        self._motor = joint_state_encoder(names=self.names, position=1, velocity=1, effort=1)
         self.k = 0
         self.started = False
         self._start_requested = False
@@ -126,11 +128,8 @@ class PlantNode(Node):
         p = self.plant
         if self._clock_publish is not None:
             self._clock_publish(encode_clock(stamp))
-        self._state_publish(encode_joint_state(
-            stamp_ns=stamp, names=self.names, position=(p.theta_s,), velocity=(p.omega_s,)))
-        self._motor_publish(encode_joint_state(
-            stamp_ns=stamp, names=self.names, position=(p.theta_m,), velocity=(p.omega_m,),
-            effort=(p.i,)))
+        self._state_publish(self._state(stamp, (p.theta_s,), (p.omega_s,)))
+        self._motor_publish(self._motor(stamp, (p.theta_m,), (p.omega_m,), (p.i,)))
 
     def start(self) -> bool:
         """Publish tick 0 (lockstep) or start the real-time loop; False if already started."""

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from servo_sim.core.blocks import StepReference
-from servo_sim.core.cdr import JointStateData, encode_joint_state
+from servo_sim.core.cdr import JointStateData
 from servo_sim.nodes.loop import BlockNode
 from servo_sim.nodes.runtime import main_for
 from servo_sim.params import STEP_REFERENCE
@@ -16,10 +16,10 @@ class StepReferenceNode(BlockNode):
     block_class = StepReference
     inputs = ('joint_states',)
     output = 'reference'
+    output_layout = (1, 0, 0)
 
     def compute(self, stamp_ns: int, state: JointStateData) -> bytes:
-        return encode_joint_state(stamp_ns=stamp_ns, names=self.joint_names,
-                                  position=(self.block.value(stamp_ns),))
+        return self.encode(stamp_ns, (self.block.value(stamp_ns),))
 
 
 def main(args: list[str] | None = None) -> int:

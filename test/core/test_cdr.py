@@ -10,7 +10,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from servo_sim.core.cdr import (CdrError, decode_clock, decode_joint_state, encode_clock,
-                                encode_joint_state, JointStateData)
+                                encode_joint_state, joint_state_encoder, JointStateData)
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 NAN = float('nan')
@@ -196,6 +196,44 @@ def test_bad_stamps_are_refused(stamp_ns):
         encode_clock(stamp_ns)
     with pytest.raises(CdrError):
         encode_joint_state(stamp_ns=stamp_ns, names=(), position=())
+
+
+def _layout_encoder(case):
+    _, frame_id, names, position, velocity, effort = case
+    return joint_state_encoder(names=names, frame_id=frame_id, position=len(position),
+                               velocity=len(velocity), effort=len(effort))
+
+
+@pytest.mark.parametrize('name', sorted(CASES))
+def test_layout_encoder_gives_encode_joint_state_bytes(name):
+    case = CASES[name]
+    encode = _layout_encoder(case)
+    stamp_ns, _, _, position, velocity, effort = case
+    for _ in range(2):
+        assert encode(stamp_ns, position, velocity, effort) == _encode(case)
+    assert encode(stamp_ns, position=list(position), velocity=list(velocity),
+                  effort=list(effort)) == _encode(case)
+
+
+def test_layout_encoder_refuses_other_lengths_even_with_the_same_total():
+    encode = joint_state_encoder(names=('j',), position=1, velocity=1)
+    assert decode_joint_state(encode(5, (1.0,), (2.0,)))[3:] == ((1.0,), (2.0,), ())
+    for arrays in [((1.0, 2.0), ()), ((), (1.0, 2.0)), ((1.0,), (), (2.0,)), ((1.0,),)]:
+        with pytest.raises(CdrError, match='lengths'):
+            encode(5, *arrays)
+
+
+@pytest.mark.parametrize('stamp_ns', [2**31 * 10**9, -(2**31) * 10**9 - 1, 1.5, '1', None])
+def test_layout_encoder_refuses_bad_stamps(stamp_ns):
+    with pytest.raises(CdrError):
+        joint_state_encoder(names=('j',), position=1)(stamp_ns, (1.0,))
+
+
+def test_layout_encoder_refuses_bad_values_and_names():
+    with pytest.raises(CdrError):
+        joint_state_encoder(names=('j',), position=1)(0, ('x',))
+    with pytest.raises(CdrError):
+        joint_state_encoder(names=(1,))
 
 
 def test_bad_values_are_refused():
