@@ -65,6 +65,8 @@ AFFINITY_MODES = ('auto', 'off')
 #: The processes ``--affinity auto`` keeps off the relay's CPU: the nodes off a lockstep
 #: tick's critical path (the test suite checks this against the node classes' topology).
 SIDE_NODES = frozenset((RECORDER, STEP_REFERENCE))
+#: Thread names of the middleware's timed-event threads (Fast DDS: ``dds.ev.N``).
+EVENT_THREAD_PREFIX = 'dds.ev'
 #: Parameters only the runner sets (a --set of them is refused), and why.
 RUNNER_OWNED = {
     (PLANT, 'duration'): 'from --duration; the recorder stops after that many ticks',
@@ -187,11 +189,41 @@ def pin_process(pid: int, cpus: Collection[int]) -> None:
                 pass  # the thread ended, or a CPU went away (cpuset changed)
 
 
+def idle_event_threads(pid: int) -> int:
+    """Run the middleware's timed-event threads of process ``pid`` at ``SCHED_IDLE``; return
+    how many were set (best effort, Linux /proc; 0 where there are none).
+
+    Fast DDS runs one such thread per participant (named ``dds.ev.N``: heartbeats, ACKNACK
+    responses, discovery announcements).  Every publish to a reader in another process
+    restarts its heartbeat timer and wakes it: in a pinned lockstep graph about seven times
+    per tick in the plant, each time preempting the node's executor thread on the shared
+    relay CPU (two context switches).  At ``SCHED_IDLE`` it no longer preempts; it runs when
+    the node waits for its next message, and under full load the scheduler still gives it a
+    small share, so its protocol work is late, never lost.
+    """
+    count = 0
+    try:
+        tasks = list(Path(f'/proc/{pid}/task').iterdir())
+    except OSError:
+        return 0
+    for task in tasks:
+        try:
+            if (task / 'comm').read_text().startswith(EVENT_THREAD_PREFIX):
+                os.sched_setscheduler(int(task.name), os.SCHED_IDLE, os.sched_param(0))
+                count += 1
+        except (OSError, AttributeError):
+            pass  # the thread ended, or no SCHED_IDLE on this OS
+    return count
+
+
 def pin_processes(pids: Mapping[str, int], plan: Mapping[str, Collection[int]]) -> None:
-    """:func:`pin_process` every process of ``pids`` (name -> pid) that ``plan`` names."""
+    """:func:`pin_process` every process of ``pids`` (name -> pid) that ``plan`` names; the
+    relay nodes' middleware event threads go to SCHED_IDLE (:func:`idle_event_threads`)."""
     for name, cpus in plan.items():
         if name in pids:
             pin_process(pids[name], cpus)
+            if name not in SIDE_NODES:
+                idle_event_threads(pids[name])
 
 
 def check_affinity(affinity: str) -> None:
@@ -212,10 +244,11 @@ def cpu_affinity(names: Iterable[str], *, cpus: Collection[int] | None = None
     own work (``servo_benchmark`` measures both placements side by side).  So the relay
     nodes share the last allowed CPU, and the nodes beside the relay (:data:`SIDE_NODES`:
     the recorder, which only listens, and step_reference, which feeds p_controller from the
-    side) get the others.  With fewer than two allowed CPUs (``cpus``, default this
-    process's) nothing is pinned.  Real time is not pinned: at 1 kHz the relay nodes alone
-    need 0.9-1.2 ms of CPU per 1-ms period here, no slack for a one-period deadline.  Nor is
-    anything on an OS without ``sched_setaffinity``.
+    side) get the others; :func:`pin_processes` also runs the relay nodes' middleware
+    event threads at SCHED_IDLE (:func:`idle_event_threads`).  With fewer than two allowed
+    CPUs (``cpus``, default this process's) nothing is pinned.  Real time is not pinned: at
+    1 kHz the relay nodes alone need 0.9-1.2 ms of CPU per 1-ms period here, no slack for a
+    one-period deadline.  Nor is anything on an OS without ``sched_setaffinity``.
     """
     if cpus is None and not hasattr(os, 'sched_getaffinity'):
         return {}  # no CPU affinity on this OS

@@ -12,8 +12,9 @@ import sys
 import pytest
 
 from servo_sim.cli.bench_ring import count_hops
-from servo_sim.cli.experiment import (cpu_affinity, ExperimentError, pin_process, pin_processes,
-                                      Runner, ScheduledChange, SIDE_NODES)
+from servo_sim.cli.experiment import (cpu_affinity, ExperimentError, idle_event_threads,
+                                      pin_process, pin_processes, Runner, ScheduledChange,
+                                      SIDE_NODES)
 from servo_sim.errors import ParameterError
 from servo_sim.params import RECORDER
 from servo_sim.presets import load, run_nodes
@@ -196,6 +197,67 @@ def test_pin_processes_pins_the_named_processes_of_the_plan_only():
     pin_processes({'pinned': pinned.pid, 'left': left.pid}, plan)
     assert _thread_cpus(pinned) == [[allowed[-1]]] * 5
     assert _thread_cpus(left) == [allowed] * 5
+
+
+#: a child with threads named like Fast DDS's (comm set by each thread itself)
+_NAMED_CHILD = """
+import sys, threading
+stop = threading.Event()
+named = threading.Barrier(4)
+def run(name):
+    with open(f'/proc/self/task/{threading.get_native_id()}/comm', 'w') as comm:
+        comm.write(name)
+    named.wait()
+    stop.wait()
+for name in ('dds.ev.0', 'dds.shm.7001', 'worker'):
+    threading.Thread(target=run, args=(name,), daemon=True).start()
+named.wait()
+print('up', flush=True)
+sys.stdin.readline()
+"""
+
+
+def _named_child() -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, '-c', _NAMED_CHILD], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == 'up'
+    return proc
+
+
+def _policies(proc: subprocess.Popen) -> dict[str, int]:
+    """Thread name -> scheduling policy of every thread of ``proc``; then end it."""
+    try:
+        found = {}
+        for task in os.listdir(f'/proc/{proc.pid}/task'):
+            with open(f'/proc/{proc.pid}/task/{task}/comm') as comm:
+                found[comm.read().strip()] = os.sched_getscheduler(int(task))
+        return found
+    finally:
+        proc.communicate('\n', timeout=10)
+
+
+def test_idle_event_threads_idles_the_middleware_event_thread_only():
+    proc = _named_child()
+    assert idle_event_threads(proc.pid) == 1
+    policies = _policies(proc)
+    assert policies.pop('dds.ev.0') == os.SCHED_IDLE
+    assert len(policies) == 3  # main, shm, worker
+    assert set(policies.values()) == {os.SCHED_OTHER}, policies
+
+
+def test_pin_processes_idles_the_event_threads_of_relay_nodes_not_side_nodes():
+    allowed = sorted(os.sched_getaffinity(0))
+    relay, side = _named_child(), _named_child()
+    pin_processes({'plant': relay.pid, RECORDER: side.pid},
+                  {'plant': {allowed[-1]}, RECORDER: {allowed[0]}})
+    assert _policies(relay)['dds.ev.0'] == os.SCHED_IDLE
+    assert set(_policies(side).values()) == {os.SCHED_OTHER}
+
+
+def test_idle_event_threads_of_a_process_that_is_gone_does_nothing():
+    proc = subprocess.Popen([sys.executable, '-c', 'pass'])
+    proc.wait()
+    assert idle_event_threads(proc.pid) == 0
 
 
 def test_pin_process_of_a_process_that_is_gone_does_nothing():

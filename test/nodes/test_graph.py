@@ -349,6 +349,14 @@ def _thread_cpus(pid: int) -> set[frozenset[int]]:
             for task in Path(f'/proc/{pid}/task').iterdir()}
 
 
+def _idle_threads(pid: int) -> list[str]:
+    """Names of the threads of ``pid`` that run at SCHED_IDLE."""
+    import os
+    return sorted((task / 'comm').read_text().strip()
+                  for task in Path(f'/proc/{pid}/task').iterdir()
+                  if os.sched_getscheduler(int(task.name)) == os.SCHED_IDLE)
+
+
 @pytest.mark.parametrize('affinity', ['auto', 'off'])
 def test_lockstep_processes_are_pinned_by_affinity(affinity, start_runner, tmp_path):
     import os
@@ -360,9 +368,10 @@ def test_lockstep_processes_are_pinned_by_affinity(affinity, start_runner, tmp_p
                            '--affinity', affinity])
     try:
         children = _wait_running(runner, bag)
-        found = {name: _thread_cpus(_node_pid(children, name))
-                 for name in ('plant', 'encoder', 'step_reference', 'p_controller',
-                              'lead_compensator', 'friction_compensator', 'recorder')}
+        names = ('plant', 'encoder', 'step_reference', 'p_controller', 'lead_compensator',
+                 'friction_compensator', 'recorder')
+        found = {name: _thread_cpus(_node_pid(children, name)) for name in names}
+        idle = {name: _idle_threads(_node_pid(children, name)) for name in names}
     finally:
         runner.send_signal(signal.SIGINT)
         runner.communicate(timeout=30)
@@ -371,6 +380,10 @@ def test_lockstep_processes_are_pinned_by_affinity(affinity, start_runner, tmp_p
         else (every, every)
     for name, cpus in found.items():
         assert cpus == {side if name in ('step_reference', 'recorder') else relay}, name
+    # pinned, each relay node's Fast DDS event thread runs at SCHED_IDLE, nothing else does
+    for name, threads in idle.items():
+        relay_node = affinity == 'auto' and name not in ('step_reference', 'recorder')
+        assert threads == (['dds.ev.0'] if relay_node else []), (name, threads)
     assert runner.returncode == 130
     assert not [pid for pid in children if alive(pid)]
 
