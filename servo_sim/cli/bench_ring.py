@@ -16,7 +16,8 @@ the same QoS (LOOP_QOS, the recorder's RECORD_QOS), raw subscriptions, the same 
 sizes the real nodes publish.  A node publishes when it has one message of each input (one
 tick in flight at a time, as in lockstep); nothing is decoded, computed or written.  With
 one process per node the ring is placed on the CPUs as the runner places the graph
-(``affinity='auto'``: :func:`servo_sim.cli.experiment.cpu_affinity`), or not at all.
+(``affinity='auto'``: :func:`servo_sim.cli.experiment.cpu_affinity`, the relay nodes' event
+threads at SCHED_IDLE; ``'pin'``: pinned only), or not at all.
 ``python -m servo_sim.cli.bench_ring ROLE --ticks N --namespace NS`` is one ring node in a
 process of its own.
 """
@@ -36,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from servo_sim.cli.experiment import (check_affinity, cpu_affinity, pdeathsig, pin_processes,
-                                      stop_processes)
+                                      PINNING_MODES, stop_processes)
 from servo_sim.core.cdr import encode_clock, encode_joint_state
 from servo_sim.params import PLANT, RECORDER
 
@@ -314,7 +315,7 @@ class Ring:
         watch: CpuWatch | None = None
         try:
             roles = [r for r in self.topo if r != MONITOR]
-            cpus = (cpu_affinity(roles) if self.processes and self.affinity == 'auto'
+            cpus = (cpu_affinity(roles) if self.processes and self.affinity in PINNING_MODES
                     else {})
             if self.processes:
                 for role in roles:
@@ -337,7 +338,8 @@ class Ring:
             self._spinner = Spinner(executor, monitor, 0.05)
             self._connect(monitor)
             roles_pids = dict(zip(roles, (p.pid for p in self.procs)))
-            pin_processes(roles_pids, cpus)  # once connected, as the runner does
+            # once connected, as the runner does
+            pin_processes(roles_pids, cpus, idle_events=self.affinity == 'auto')
             start = 0.0
             watch = CpuWatch(lambda: roles_pids, lambda: start, lambda: self._end)
             watch.start()

@@ -517,6 +517,8 @@ def bench_graph(report: Report, settings: Settings, config: Config, preset: str,
         for key, single, affinity, goal, label in (
                 ('single_process', True, 'off', GOAL_SINGLE_PROCESS, '--single-process'),
                 ('processes', False, 'auto', GOAL_PROCESSES, 'separate processes'),
+                ('processes_pin', False, 'pin', GOAL_PROCESSES,
+                 'separate processes, --affinity pin'),
                 ('processes_unpinned', False, 'off', GOAL_PROCESSES,
                  'separate processes, --affinity off')):
             graph: list[dict[str, float]] = []

@@ -2,8 +2,8 @@
 
     experiment PRESET|PARAMS_FILE [--out BAG_DIR] [--duration SECONDS] [--single-process]
                [--mode lockstep|realtime] [--namespace NS] [--set TICK:NODE.NAME=VALUE ...]
-               [--affinity auto|off]
-    experiment --all [--single-process] [--affinity auto|off] [--no-report]
+               [--affinity auto|pin|off]
+    experiment --all [--single-process] [--affinity auto|pin|off] [--no-report]
 
 Every node runs as its own process (``--single-process``: all nodes in this process with one
 executor).  The runner writes the run's complete parameter file next to the bag, starts the
@@ -11,7 +11,8 @@ nodes with it, waits until the graph is connected (matched endpoints, no fixed s
 the plant (``~/start``), shows progress, lets the recorder close the bag after the last tick,
 stops every process (also on Ctrl-C or when a node dies) and prints the step metrics.
 A lockstep run of separate processes pins the nodes of its critical path to one CPU and the
-others to the rest once the graph is connected (:func:`cpu_affinity`, :func:`pin_process`).
+others to the rest once the graph is connected (:func:`cpu_affinity`, :func:`pin_process`),
+and runs the relay nodes' middleware event threads at SCHED_IDLE (:func:`idle_event_threads`).
 Exit code 0 on success; 1 with a one-line reason on any failure; 130 on Ctrl-C or SIGTERM;
 2 for bad arguments.
 """
@@ -60,8 +61,12 @@ DRAIN_TIMEOUT_S = 120.0
 DRAIN_QUIET_S = 1.0
 #: The runner checks children, stalls, progress and --set changes at least this often [s].
 SLICE_S = 0.05
-#: ``--affinity``: ``auto`` pins a lockstep graph of separate processes (see cpu_affinity).
-AFFINITY_MODES = ('auto', 'off')
+#: ``--affinity``: ``auto`` pins a lockstep graph of separate processes (see cpu_affinity)
+#: and idles the relay nodes' middleware event threads; ``pin`` only pins (to compare);
+#: ``off`` leaves the processes to the OS.
+AFFINITY_MODES = ('auto', 'pin', 'off')
+#: The ``--affinity`` modes that pin.
+PINNING_MODES = ('auto', 'pin')
 #: The processes ``--affinity auto`` keeps off the relay's CPU: the nodes off a lockstep
 #: tick's critical path (the test suite checks this against the node classes' topology).
 SIDE_NODES = frozenset((RECORDER, STEP_REFERENCE))
@@ -216,13 +221,15 @@ def idle_event_threads(pid: int) -> int:
     return count
 
 
-def pin_processes(pids: Mapping[str, int], plan: Mapping[str, Collection[int]]) -> None:
-    """:func:`pin_process` every process of ``pids`` (name -> pid) that ``plan`` names; the
-    relay nodes' middleware event threads go to SCHED_IDLE (:func:`idle_event_threads`)."""
+def pin_processes(pids: Mapping[str, int], plan: Mapping[str, Collection[int]], *,
+                  idle_events: bool = False) -> None:
+    """:func:`pin_process` every process of ``pids`` (name -> pid) that ``plan`` names; with
+    ``idle_events`` the relay nodes' middleware event threads go to SCHED_IDLE
+    (:func:`idle_event_threads`)."""
     for name, cpus in plan.items():
         if name in pids:
             pin_process(pids[name], cpus)
-            if name not in SIDE_NODES:
+            if idle_events and name not in SIDE_NODES:
                 idle_event_threads(pids[name])
 
 
@@ -389,7 +396,8 @@ class Runner:
         self._clients: dict[str, Any] = {}  # set_parameters clients, by target node
         self.single_process = single_process
         #: process name -> CPU set the runner pins it to ({}: none; see cpu_affinity)
-        self.cpus = (cpu_affinity(run_nodes()) if affinity == 'auto' and self.lockstep
+        self.idle_events = affinity == 'auto'
+        self.cpus = (cpu_affinity(run_nodes()) if affinity in PINNING_MODES and self.lockstep
                      and not single_process else {})
         self.progress = sys.stderr.isatty() if progress is None else progress
         self.stall_s = self.config[PLANT]['stall_timeout']
@@ -436,7 +444,7 @@ class Runner:
             self._connect(node, self._check_children)
             # pinned once connected: the processes start up on every CPU, the loop runs on one
             pids = {name: proc.pid for name, proc in self.procs.items()}
-            pin_processes(pids, self.cpus)
+            pin_processes(pids, self.cpus, idle_events=self.idle_events)
             self._apply_changes(node, before_start=True)
             self._start_plant(node)
             self._loop_start = time.monotonic()
@@ -797,7 +805,9 @@ def _parser() -> argparse.ArgumentParser:
                         help='auto (default): a lockstep run of separate processes pins the '
                         'relay nodes (plant, encoder, p_controller, lead_compensator, '
                         'friction_compensator) to one CPU and step_reference and the recorder '
-                        'to the others (with >= 2 CPUs); off: the OS places every process')
+                        'to the others (with >= 2 CPUs) and runs their middleware event '
+                        'threads at SCHED_IDLE; pin: the same pinning, event threads left '
+                        'as they are (to compare); off: the OS places every process')
     parser.add_argument('--no-report', action='store_true',
                         help='with --all: skip figures and the claims check')
     return parser

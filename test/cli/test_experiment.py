@@ -57,6 +57,7 @@ def test_fewer_than_two_cpus_pin_nothing(cpus):
 
 @pytest.mark.parametrize('kwargs, pinned', [
     ({}, True),
+    ({'affinity': 'pin'}, True),
     ({'affinity': 'off'}, False),
     ({'mode': 'realtime'}, False),
     ({'single_process': True}, False),
@@ -66,11 +67,12 @@ def test_only_a_lockstep_run_of_processes_is_pinned(kwargs, pinned, tmp_path, mo
     name, config = load('linear')
     runner = Runner(name=name, config=config, out=tmp_path / 'bag', duration=0.1, **kwargs)
     assert runner.cpus == (cpu_affinity(run_nodes(), cpus={0, 1}) if pinned else {})
+    assert runner.idle_events == (kwargs.get('affinity', 'auto') == 'auto')
 
 
 def test_unknown_affinity_is_refused(tmp_path):
     name, config = load('linear')
-    with pytest.raises(ExperimentError, match="--affinity must be one of auto, off, not 'on'"):
+    with pytest.raises(ExperimentError, match="--affinity must be one of auto, pin, off, not 'on'"):
         Runner(name=name, config=config, out=tmp_path / 'bag', duration=0.1, affinity='on')
 
 
@@ -245,12 +247,13 @@ def test_idle_event_threads_idles_the_middleware_event_thread_only():
     assert set(policies.values()) == {os.SCHED_OTHER}, policies
 
 
-def test_pin_processes_idles_the_event_threads_of_relay_nodes_not_side_nodes():
+@pytest.mark.parametrize('idle_events', [True, False])
+def test_pin_processes_idles_the_event_threads_of_relay_nodes_not_side_nodes(idle_events):
     allowed = sorted(os.sched_getaffinity(0))
     relay, side = _named_child(), _named_child()
     pin_processes({'plant': relay.pid, RECORDER: side.pid},
-                  {'plant': {allowed[-1]}, RECORDER: {allowed[0]}})
-    assert _policies(relay)['dds.ev.0'] == os.SCHED_IDLE
+                  {'plant': {allowed[-1]}, RECORDER: {allowed[0]}}, idle_events=idle_events)
+    assert _policies(relay)['dds.ev.0'] == (os.SCHED_IDLE if idle_events else os.SCHED_OTHER)
     assert set(_policies(side).values()) == {os.SCHED_OTHER}
 
 

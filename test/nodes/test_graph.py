@@ -357,11 +357,11 @@ def _idle_threads(pid: int) -> list[str]:
                   if os.sched_getscheduler(int(task.name)) == os.SCHED_IDLE)
 
 
-@pytest.mark.parametrize('affinity', ['auto', 'off'])
+@pytest.mark.parametrize('affinity', ['auto', 'pin', 'off'])
 def test_lockstep_processes_are_pinned_by_affinity(affinity, start_runner, tmp_path):
     import os
     allowed = sorted(os.sched_getaffinity(0))
-    if affinity == 'auto' and len(allowed) < 2:
+    if affinity != 'off' and len(allowed) < 2:
         pytest.skip('pinning needs two CPUs')
     bag = tmp_path / affinity
     runner = start_runner(['linear', '--out', str(bag), '--duration', '600',
@@ -376,11 +376,11 @@ def test_lockstep_processes_are_pinned_by_affinity(affinity, start_runner, tmp_p
         runner.send_signal(signal.SIGINT)
         runner.communicate(timeout=30)
     every = frozenset(allowed)
-    relay, side = (frozenset(allowed[-1:]), frozenset(allowed[:-1])) if affinity == 'auto' \
+    relay, side = (frozenset(allowed[-1:]), frozenset(allowed[:-1])) if affinity != 'off' \
         else (every, every)
     for name, cpus in found.items():
         assert cpus == {side if name in ('step_reference', 'recorder') else relay}, name
-    # pinned, each relay node's Fast DDS event thread runs at SCHED_IDLE, nothing else does
+    # auto: each relay node's Fast DDS event thread runs at SCHED_IDLE, nothing else does
     for name, threads in idle.items():
         relay_node = affinity == 'auto' and name not in ('step_reference', 'recorder')
         assert threads == (['dds.ev.0'] if relay_node else []), (name, threads)
