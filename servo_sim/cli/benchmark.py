@@ -513,19 +513,21 @@ def bench_graph(report: Report, settings: Settings, config: Config, preset: str,
     ticks = round(settings.graph_duration * config[PLANT]['rate_hz'])
     workdir = Path(tempfile.mkdtemp(prefix='servo_bench_'))
     rates: dict[str, float] = {}
+    modes = (('single_process', True, 'off', GOAL_SINGLE_PROCESS, '--single-process'),
+             ('processes', False, 'auto', GOAL_PROCESSES, 'separate processes'),
+             ('processes_pin', False, 'pin', GOAL_PROCESSES,
+              'separate processes, --affinity pin'),
+             ('processes_unpinned', False, 'off', GOAL_PROCESSES,
+              'separate processes, --affinity off'))
+    runs: dict[str, tuple[list[dict[str, float]], list[dict[str, float]], list[str]]] = {
+        key: ([], [], []) for key, *_ in modes}
     try:
-        for key, single, affinity, goal, label in (
-                ('single_process', True, 'off', GOAL_SINGLE_PROCESS, '--single-process'),
-                ('processes', False, 'auto', GOAL_PROCESSES, 'separate processes'),
-                ('processes_pin', False, 'pin', GOAL_PROCESSES,
-                 'separate processes, --affinity pin'),
-                ('processes_unpinned', False, 'off', GOAL_PROCESSES,
-                 'separate processes, --affinity off')):
-            graph: list[dict[str, float]] = []
-            ring: list[dict[str, float]] = []
-            errors: list[str] = []
-            for _ in range(settings.repeat):  # interleaved: graph, ring, graph, ring ...
-                for runs, attempt in (
+        # interleaved, so that a slow phase of the machine hits every mode alike:
+        # repetition 1 of every mode (graph, ring), then repetition 2 ...
+        for _repeat in range(settings.repeat):
+            for key, single, affinity, _goal, label in modes:
+                graph, ring, errors = runs[key]
+                for done, attempt in (
                         (graph, lambda: _graph_run(config, preset, single=single,
                                                    duration=settings.graph_duration,
                                                    domains=domains, workdir=workdir,
@@ -533,9 +535,11 @@ def bench_graph(report: Report, settings: Settings, config: Config, preset: str,
                         (ring, lambda: _ring_run(processes=not single, ticks=ticks,
                                                  domains=domains, affinity=affinity))):
                     try:
-                        runs.append(_retry(label, attempt))
+                        done.append(_retry(label, attempt))
                     except Exception as err:  # reported below; other figures go on
                         errors.append(str(err).splitlines()[0] if str(err) else repr(err))
+        for key, single, affinity, goal, label in modes:
+            graph, ring, errors = runs[key]
             g = _best([r['ticks_per_s'] for r in graph])
             f = _best([r['ticks_per_s'] for r in ring])
             ratio = f / g if graph and ring else float('nan')
