@@ -396,9 +396,10 @@ class Runner:
         self._clients: dict[str, Any] = {}  # set_parameters clients, by target node
         self.single_process = single_process
         #: process name -> CPU set the runner pins it to ({}: none; see cpu_affinity)
-        self.idle_events = affinity == 'auto'
         self.cpus = (cpu_affinity(run_nodes()) if affinity in PINNING_MODES and self.lockstep
                      and not single_process else {})
+        #: pinned, the relay nodes' middleware event threads go to SCHED_IDLE (``auto``)
+        self.idle_events = affinity == 'auto'
         self.progress = sys.stderr.isatty() if progress is None else progress
         self.stall_s = self.config[PLANT]['stall_timeout']
         self.procs: dict[str, subprocess.Popen] = {}
@@ -805,9 +806,10 @@ def _parser() -> argparse.ArgumentParser:
                         help='auto (default): a lockstep run of separate processes pins the '
                         'relay nodes (plant, encoder, p_controller, lead_compensator, '
                         'friction_compensator) to one CPU and step_reference and the recorder '
-                        'to the others (with >= 2 CPUs) and runs their middleware event '
-                        'threads at SCHED_IDLE; pin: the same pinning, event threads left '
-                        'as they are (to compare); off: the OS places every process')
+                        'to the others (with >= 2 CPUs) and runs the relay nodes\' '
+                        'middleware event threads at SCHED_IDLE; pin: the same pinning, '
+                        'event threads left as they are (to compare); off: the OS places '
+                        'every process')
     parser.add_argument('--no-report', action='store_true',
                         help='with --all: skip figures and the claims check')
     return parser

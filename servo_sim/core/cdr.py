@@ -162,7 +162,7 @@ def joint_state_encoder(*, names: Sequence[str], frame_id: str = '', position: i
 
     ``names``, ``frame_id`` and the array lengths ``position``, ``velocity``, ``effort`` are
     fixed here; ``encode`` returns the same bytes as :func:`encode_joint_state` with them, in
-    about half its time (the loop nodes publish one layout each).  ``encode`` raises CdrError
+    about 60 % of its time (the loop nodes publish one layout each).  ``encode`` raises CdrError
     on arrays of other lengths, a stamp outside int32 seconds or a value that is not a number.
     """
     names = tuple(names)

@@ -72,7 +72,8 @@ def test_only_a_lockstep_run_of_processes_is_pinned(kwargs, pinned, tmp_path, mo
 
 def test_unknown_affinity_is_refused(tmp_path):
     name, config = load('linear')
-    with pytest.raises(ExperimentError, match="--affinity must be one of auto, pin, off, not 'on'"):
+    with pytest.raises(ExperimentError,
+                       match="--affinity must be one of auto, pin, off, not 'on'"):
         Runner(name=name, config=config, out=tmp_path / 'bag', duration=0.1, affinity='on')
 
 

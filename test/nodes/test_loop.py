@@ -45,6 +45,17 @@ def test_two_inputs_make_a_tick_once_both_arrived_and_only_once():
     assert inputs._by_stamp == {}                        # nothing left waiting
 
 
+def test_a_completed_tick_drops_older_incomplete_ticks_and_keeps_newer_ones():
+    inputs = TickInputs(['a', 'b'], lockstep=True, trigger='a')
+    messages = [('a', 1),                                # tick 1: its b never comes
+                ('a', 3),                                # tick 3 waits for its b
+                ('a', 2), ('b', 2)]                      # tick 2 completes
+    assert _feed(inputs, messages) == [(2, False)]
+    assert set(inputs._by_stamp) == {3}                  # 1 dropped, 3 still waiting
+    assert _feed(inputs, [('b', 1), ('b', 3)]) == [(3, False)]
+    assert inputs._by_stamp == {}
+
+
 def test_real_time_computes_on_the_trigger_with_the_latest_other_input():
     inputs = TickInputs(['a', 'b'], lockstep=False, trigger='a')
     assert inputs.put('a', 0, 'a0') is None              # b not seen yet
