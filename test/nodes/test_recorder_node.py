@@ -71,10 +71,17 @@ def _start_recorder(out: Path, env: dict[str, str], log: Path) -> subprocess.Pop
 
 def _start_graph(out: Path, env: dict[str, str], duration: float, log: Path,
                  preset: str = 'linear') -> subprocess.Popen:
-    """A node graph publishing in lockstep (``experiment --single-process``)."""
+    """A node graph publishing in lockstep (``experiment``, separate processes).
+
+    Separate processes, not ``--single-process``: the runner then waits for discovery
+    between processes before the start, which also matches a recorder already running
+    beside it.  A single-process graph connects within itself at once and may run more
+    than its 1000 ticks of transient-local history before such a recorder has discovered
+    it (seen on a loaded machine: the recorder's ticks began at 2167-3483, with gaps).
+    """
     with open(log, 'wb') as fh:
-        return subprocess.Popen([exe('experiment'), preset, '--single-process', '--out',
-                                 str(out), '--duration', str(duration)], env=env, stdout=fh,
+        return subprocess.Popen([exe('experiment'), preset, '--out', str(out), '--duration',
+                                 str(duration)], env=env, stdout=fh,
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
 
@@ -253,6 +260,8 @@ def test_sigkill_mid_run_leaves_a_readable_bag(ros_env, tmp_path):
     stamps = _loop_stamps(out)
     for topic in LOOP_TOPICS:
         _assert_ticks(stamps[topic], topic)
+        # the precondition of what follows: the recorder saw the run from its start
+        assert min(stamps[topic]) == 0, f'{topic}: the recorder joined at {min(stamps[topic])}'
     # the trace (report's) ends at the last tick every loop topic holds: the open chunk
     # ended anywhere inside a tick
     last = min(max(stamps[topic]) for topic in LOOP_TOPICS if topic != '/clock')
