@@ -204,7 +204,8 @@ def idle_event_threads(pid: int) -> int:
     per tick in the plant, each time preempting the node's executor thread on the shared
     relay CPU (two context switches).  At ``SCHED_IDLE`` it no longer preempts; it runs when
     the node waits for its next message, and under full load the scheduler still gives it a
-    small share, so its protocol work is late, never lost.
+    small share, so its protocol work is late, never lost.  It stays so until the process
+    ends (leaving SCHED_IDLE may need privileges a user does not have).
     """
     count = 0
     try:
