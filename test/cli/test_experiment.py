@@ -159,8 +159,9 @@ sys.stdin.readline()
 """
 
 
-def _child() -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, '-c', _CHILD], stdin=subprocess.PIPE,
+def _child(code: str = _CHILD) -> subprocess.Popen:
+    """A Python child running ``code``, once it has printed 'up'."""
+    proc = subprocess.Popen([sys.executable, '-c', code], stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == 'up'
     return proc
@@ -220,13 +221,6 @@ sys.stdin.readline()
 """
 
 
-def _named_child() -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, '-c', _NAMED_CHILD], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True)
-    assert proc.stdout.readline().strip() == 'up'
-    return proc
-
-
 def _policies(proc: subprocess.Popen) -> dict[str, int]:
     """Thread name -> scheduling policy of every thread of ``proc``; then end it."""
     try:
@@ -240,7 +234,7 @@ def _policies(proc: subprocess.Popen) -> dict[str, int]:
 
 
 def test_idle_event_threads_idles_the_middleware_event_thread_only():
-    proc = _named_child()
+    proc = _child(_NAMED_CHILD)
     assert idle_event_threads(proc.pid) == 1
     policies = _policies(proc)
     assert policies.pop('dds.ev.0') == os.SCHED_IDLE
@@ -251,7 +245,7 @@ def test_idle_event_threads_idles_the_middleware_event_thread_only():
 @pytest.mark.parametrize('idle_events', [True, False])
 def test_pin_processes_idles_the_event_threads_of_relay_nodes_not_side_nodes(idle_events):
     allowed = sorted(os.sched_getaffinity(0))
-    relay, side = _named_child(), _named_child()
+    relay, side = _child(_NAMED_CHILD), _child(_NAMED_CHILD)
     pin_processes({'plant': relay.pid, RECORDER: side.pid},
                   {'plant': {allowed[-1]}, RECORDER: {allowed[0]}}, idle_events=idle_events)
     assert _policies(relay)['dds.ev.0'] == (os.SCHED_IDLE if idle_events else os.SCHED_OTHER)
