@@ -200,8 +200,8 @@ def idle_event_threads(pid: int) -> int:
 
     Fast DDS runs one such thread per participant (named ``dds.ev.N``: heartbeats, ACKNACK
     responses, discovery announcements).  Every publish to a reader in another process
-    restarts its heartbeat timer and wakes it: in a pinned lockstep graph about seven times
-    per tick in the plant, each time preempting the node's executor thread on the shared
+    restarts its heartbeat timer and wakes it: in a pinned lockstep graph several times per
+    tick in the plant, each time preempting the node's executor thread on the shared
     relay CPU (two context switches).  At ``SCHED_IDLE`` it no longer preempts; it runs when
     the node waits for its next message, and under full load the scheduler still gives it a
     small share, so its protocol work is late, never lost.  It stays so until the process
