@@ -136,4 +136,4 @@ class BlockNode(Node):
 
     def command(self, stamp_ns: int, volts: float) -> bytes:
         """Serialized command message: effort[0] = ``volts`` [V]."""
-        return self.encode(stamp_ns, effort=(volts,))
+        return self.encode(stamp_ns, (), (), (volts,))
