@@ -4,8 +4,10 @@
 configured as :class:`servo_sim.bag.writer.BagWriter` needs it -- chunked, every index,
 statistics, summary offsets, CRCs of chunks and summary, no data-section CRC -- for the same
 sequence of calls (a test asserts byte equality).  The difference is the cost of a message:
-one ``struct.pack`` and four list appends into the open chunk (about 1 us) instead of the
-library's record objects and stream writes (about 6 us); a chunk's MessageIndex records are
+``add_message`` only queues it (one tuple appended, the chunk limits checked); the queue is
+serialized in one loop when the chunk is written or a Schema/Channel record follows (one
+``struct.pack`` and four list appends per message), about 1.4 us per message in all instead
+of the library's record objects and stream writes (about 6 us); a chunk's MessageIndex records are
 one ``struct.pack`` per channel (the library writes two stream calls per message), and one
 zstd compression context serves every chunk (``zstandard.compress`` makes a new one per call,
 ~28 us).  Every other record is serialized by ``mcap.records``.
@@ -20,8 +22,7 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections import defaultdict
-from typing import IO, Any, DefaultDict, Dict, List, Mapping, Optional
+from typing import IO, Any, Dict, List, Mapping, Optional, Tuple
 
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
@@ -40,6 +41,8 @@ COMPRESSIONS = ('zstd', 'lz4', '')
 # opcode, record length, channel id, sequence, log time, publish time (then the data)
 _MESSAGE = struct.Struct('<BQHIQQ')
 _MESSAGE_FIELDS = _MESSAGE.size - 9
+_MESSAGE_SIZE = _MESSAGE.size
+_MESSAGE_OPCODE = int(Opcode.MESSAGE)
 _FOOTER_PREFIX = struct.Struct('<BQQQ')
 _INDEX_STRUCTS: Dict[int, struct.Struct] = {}
 
@@ -84,10 +87,14 @@ class McapFileWriter:
         self._chunk_messages = chunk_messages or 2 ** 63
         self._pos = 0                      # bytes written to stream
         self._records = RecordBuilder()    # records on their way to the file
-        # the open chunk
+        # the open chunk: _parts holds its records; messages added since the last
+        # _materialize wait in _pending as (channel id, sequence, log time, publish time, data)
         self._parts: List[bytes] = []
-        self._size = 0
-        self._num = 0
+        self._pending: List[Tuple[int, int, int, int, bytes]] = []
+        self._size = 0                     # bytes of the open chunk, pending messages included
+        self._built = 0                    # bytes of _parts
+        self._num = 0                      # messages in _parts
+        self._room = self._chunk_messages  # messages the open chunk takes before it is written
         self._chunk_start = 0
         self._chunk_end = 0
         self._index: Dict[int, List[int]] = {}  # channel -> [log time, offset, ...]
@@ -96,14 +103,10 @@ class McapFileWriter:
         self._channels: Dict[int, Channel] = {}
         self._chunk_indexes: List[ChunkIndex] = []
         self._metadata_indexes: List[MetadataIndex] = []
-        self.channel_message_counts: DefaultDict[int, int] = defaultdict(int)
-        """Messages added per channel id (in order of each channel's first message)."""
-        self.message_count = 0
-        """Messages added so far."""
-        self.message_start_time = 0
-        """Earliest log time added [ns] (0 before the first message)."""
-        self.message_end_time = 0
-        """Latest log time added [ns]."""
+        self._counts: Dict[int, int] = {}
+        self._message_count = 0
+        self._start_time = 0
+        self._end_time = 0
         self._chunk_count = 0
         self._metadata_count = 0
         self._finished = False
@@ -122,8 +125,10 @@ class McapFileWriter:
         builder = RecordBuilder()
         record.write(builder)
         data = builder.end()
+        self._materialize()
         self._parts.append(data)
         self._size += len(data)
+        self._built = self._size
         self._maybe_finalize()
 
     def start(self, profile: str = '', library: str = '') -> None:
@@ -151,34 +156,80 @@ class McapFileWriter:
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
-        """Append a Message record (times [ns], u64) to the open chunk."""
-        offset = self._size
-        size = len(data)
-        parts = self._parts
-        parts.append(_MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + size, channel_id,
-                                   sequence, log_time, publish_time))
-        parts.append(data)
-        self._size = offset + _MESSAGE.size + size
-        records = self._index.get(channel_id)
-        if records is None:
-            records = self._index[channel_id] = []
-        records.append(log_time)
-        records.append(offset)
-        if self._num == 0:
-            self._chunk_start = self._chunk_end = log_time
-        elif log_time < self._chunk_start:
-            self._chunk_start = log_time
-        elif log_time > self._chunk_end:
-            self._chunk_end = log_time
-        self._num += 1
-        if self.message_count == 0 or log_time < self.message_start_time:
-            self.message_start_time = log_time
-        if log_time > self.message_end_time:
-            self.message_end_time = log_time
-        self.message_count += 1
-        self.channel_message_counts[channel_id] += 1
-        if self._size > self._chunk_size or self._num >= self._chunk_messages:
+        """Append a Message record (times [ns], u64) to the open chunk.
+
+        The record is serialized when the chunk is written (or a Schema/Channel record
+        follows it): here the message is only queued and counted against the chunk limits.
+        """
+        pending = self._pending
+        pending.append((channel_id, sequence, log_time, publish_time, data))
+        self._size += _MESSAGE_SIZE + len(data)
+        if self._size > self._chunk_size or len(pending) >= self._room:
             self.flush()
+
+    def _materialize(self) -> None:
+        """Serialize the queued messages into the open chunk, index and count them."""
+        pending = self._pending
+        if not pending:
+            return
+        parts, index, counts = self._parts, self._index, self._counts
+        append, pack = parts.append, _MESSAGE.pack
+        offset = self._built
+        start, end = self._chunk_start, self._chunk_end
+        if self._num == 0:
+            start = end = pending[0][2]
+        for channel_id, sequence, log_time, publish_time, data in pending:
+            size = len(data)
+            append(pack(_MESSAGE_OPCODE, _MESSAGE_FIELDS + size, channel_id, sequence,
+                        log_time, publish_time))
+            append(data)
+            records = index.get(channel_id)
+            if records is None:
+                records = index[channel_id] = []
+                counts.setdefault(channel_id, 0)
+            records.append(log_time)
+            records.append(offset)
+            offset += _MESSAGE_SIZE + size
+            if log_time < start:
+                start = log_time
+            elif log_time > end:
+                end = log_time
+            counts[channel_id] += 1
+        if self._message_count == 0 or start < self._start_time:
+            self._start_time = start
+        if end > self._end_time:
+            self._end_time = end
+        self._chunk_start, self._chunk_end = start, end
+        n = len(pending)
+        self._num += n
+        self._room -= n
+        self._message_count += n
+        self._built = offset
+        pending.clear()
+
+    @property
+    def message_count(self) -> int:
+        """Messages added so far."""
+        return self._message_count + len(self._pending)
+
+    @property
+    def message_start_time(self) -> int:
+        """Earliest log time added [ns] (0 before the first message)."""
+        self._materialize()
+        return self._start_time
+
+    @property
+    def message_end_time(self) -> int:
+        """Latest log time added [ns]."""
+        self._materialize()
+        return self._end_time
+
+    @property
+    def channel_message_counts(self) -> Dict[int, int]:
+        """Messages added per channel id (in order of each channel's first message); a
+        copy."""
+        self._materialize()
+        return dict(self._counts)
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """Write a Metadata record (and its index entry) to the file now."""
@@ -197,6 +248,7 @@ class McapFileWriter:
     def _finalize_chunk(self, *, records: bool = False) -> None:
         """Write the open chunk and its MessageIndex records if it holds messages (or, with
         ``records``, only Schema/Channel records)."""
+        self._materialize()
         if self._num == 0 and not (records and self._parts):
             return
         self._chunk_count += 1
@@ -223,8 +275,9 @@ class McapFileWriter:
         self._flush_records()
         self._chunk_indexes.append(index)
         self._parts = []
-        self._size = 0
+        self._size = self._built = 0
         self._num = 0
+        self._room = self._chunk_messages
         self._chunk_start = self._chunk_end = 0
         self._index = {}
 
@@ -262,7 +315,7 @@ class McapFileWriter:
             metadata_count=self._metadata_count, chunk_count=self._chunk_count,
             message_start_time=self.message_start_time,
             message_end_time=self.message_end_time,
-            channel_message_counts=dict(self.channel_message_counts))
+            channel_message_counts=self.channel_message_counts)
         group(Opcode.SCHEMA, self._schemas.values())
         group(Opcode.CHANNEL, self._channels.values())
         group(Opcode.STATISTICS, (statistics,))

@@ -101,6 +101,8 @@ class BagWriter:
         self._schemas: Dict[str, int] = {}
         self._topic_ids: Dict[str, int] = {}
         self._topics: Dict[int, TopicInfo] = {}
+        self._sent: Dict[int, int] = {}  # channel id -> messages written (empty once finished)
+        self._add_message = self._mcap.add_message
         self._info: Optional[Dict[str, Any]] = None
         try:
             self._mcap.start(profile='ros2', library=LIBRARY)
@@ -176,6 +178,7 @@ class BagWriter:
             raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
         self._topic_ids[name] = channel_id
         self._topics[channel_id] = TopicInfo(name, msgtype, 0, 'cdr', qos, type_hash)
+        self._sent[channel_id] = 0
         return channel_id
 
     def write(self, topic: Union[str, int], data: bytes, log_time_ns: int,
@@ -186,7 +189,8 @@ class BagWriter:
         ``publish_time_ns`` defaults to it.
         """
         channel_id = topic if topic.__class__ is int else self._topic_ids.get(topic)
-        if channel_id not in self._topics or self._info is not None:
+        count = self._sent.get(channel_id)
+        if count is None:  # not registered, or finished (finish() empties _sent)
             self._check_open()
             raise BagError(f'{self.mcap_path}: unknown topic {topic!r} (call add_topic first)')
         if log_time_ns.__class__ is not int or not 0 <= log_time_ns <= _U64_MAX:
@@ -198,9 +202,11 @@ class BagWriter:
             raise BagError(f'{self.mcap_path}: publish time {publish_time_ns!r} must be an int '
                            f'in [0, 2**64) ns')
         # sequence = the message's 1-based number on its topic (u32, wrapping)
-        sequence = (self._mcap.channel_message_counts[channel_id] + 1) & 0xFFFFFFFF
+        count += 1
+        self._sent[channel_id] = count
         try:
-            self._mcap.add_message(channel_id, log_time_ns, data, publish_time_ns, sequence)
+            self._add_message(channel_id, log_time_ns, data, publish_time_ns,
+                              count & 0xFFFFFFFF)
         except OSError as err:
             raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
 
@@ -267,6 +273,7 @@ class BagWriter:
                               end_ns=self._mcap.message_end_time if seen else None,
                               custom_data=self._custom_data)
         self._info = info
+        self._sent.clear()
         try:
             self._mcap.add_metadata(ROSBAG2_RECORD,
                                     {'serialized_metadata': serialized_metadata(info)})

@@ -308,7 +308,7 @@ class Ring:
         """Start, connect, run ``ticks`` ticks, stop everything; RuntimeError on failure."""
         import rclpy
 
-        from servo_sim.nodes.runtime import make_executor, release, Spinner
+        from servo_sim.nodes.runtime import frozen_heap, make_executor, release, Spinner
         rclpy.init(args=[])
         nodes: list[Any] = []
         executor = None
@@ -343,14 +343,15 @@ class Ring:
             start = 0.0
             watch = CpuWatch(lambda: roles_pids, lambda: start, lambda: self._end)
             watch.start()
-            self._start(monitor)
-            start = time.monotonic()
-            self._last_seen = start
-            while not self._end:
-                self._spinner.spin()
-                if time.monotonic() - self._last_seen > STALL_TIMEOUT_S:
-                    raise RuntimeError(f'floor ring stalled at tick {self._seen}')
-                self._check()
+            with frozen_heap():  # as the runner's loop phase
+                self._start(monitor)
+                start = time.monotonic()
+                self._last_seen = start
+                while not self._end:
+                    self._spinner.spin()
+                    if time.monotonic() - self._last_seen > STALL_TIMEOUT_S:
+                        raise RuntimeError(f'floor ring stalled at tick {self._seen}')
+                    self._check()
             watch.join(timeout=1.0)
             return RingResult(self.processes, self.ticks, self._end - start, watch.cpu_s)
         finally:

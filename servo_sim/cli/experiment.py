@@ -425,7 +425,7 @@ class Runner:
     # -- separate processes ------------------------------------------------------------------
     def _run_processes(self, params: Path) -> None:
         import rclpy
-        from servo_sim.nodes.runtime import init, make_executor, release, Spinner
+        from servo_sim.nodes.runtime import frozen_heap, init, make_executor, release, Spinner
         logdir = Path(tempfile.mkdtemp(prefix='servo_sim_logs_'))
         self._stop = init([])
         node = executor = None
@@ -448,13 +448,14 @@ class Runner:
             pids = {name: proc.pid for name, proc in self.procs.items()}
             pin_processes(pids, self.cpus, idle_events=self.idle_events)
             self._apply_changes(node, before_start=True)
-            self._start_plant(node)
-            self._loop_start = time.monotonic()
             mcap = self.out / f'{self.out.name}_0.mcap'
-            self._wait_done(node, lambda: self._check_children(done_ok=True),
-                            lambda: self.procs[RECORDER].poll() is not None,
-                            drained=lambda: mcap.stat().st_size if mcap.exists() else 0,
-                            close=lambda: self.procs[RECORDER].send_signal(signal.SIGINT))
+            with frozen_heap():
+                self._start_plant(node)
+                self._loop_start = time.monotonic()
+                self._wait_done(node, lambda: self._check_children(done_ok=True),
+                                lambda: self.procs[RECORDER].poll() is not None,
+                                drained=lambda: mcap.stat().st_size if mcap.exists() else 0,
+                                close=lambda: self.procs[RECORDER].send_signal(signal.SIGINT))
             if self.cpus:  # the loop is over: shut down on every CPU
                 pin_processes(pids, dict.fromkeys(self.cpus, os.sched_getaffinity(0)))
             self._stop_children()
@@ -510,7 +511,8 @@ class Runner:
         from servo_sim.nodes.p_controller import PControllerNode
         from servo_sim.nodes.plant import PlantNode
         from servo_sim.nodes.recorder import RecorderNode
-        from servo_sim.nodes.runtime import init, make_executor, release, Spinner
+        from servo_sim.nodes.runtime import (frozen_heap, init, make_executor, release,
+                                             Spinner)
         from servo_sim.nodes.step_reference import StepReferenceNode
         self._stop = init(self._ros_args(params))
         nodes: list[Any] = []
@@ -529,11 +531,12 @@ class Runner:
             self._spinner = Spinner(executor, monitor, SLICE_S)
             self._connect(monitor, lambda: None)
             self._apply_changes(monitor, before_start=True)
-            self._loop_start = time.monotonic()
-            plant.request_start()
-            self._wait_done(monitor, lambda: None, lambda: recorder.writer.finished,
-                            drained=lambda: recorder.writer.message_count,
-                            close=recorder.close)
+            with frozen_heap():
+                self._loop_start = time.monotonic()
+                plant.request_start()
+                self._wait_done(monitor, lambda: None, lambda: recorder.writer.finished,
+                                drained=lambda: recorder.writer.message_count,
+                                close=recorder.close)
         except ServoSimError as err:
             raise ExperimentError(str(err)) from err
         finally:

@@ -23,15 +23,19 @@ from struct import error as StructError
 from struct import Struct
 from typing import Callable, Dict, NamedTuple, Sequence, Tuple
 
-from servo_sim.errors import CdrError
+from servo_sim.errors import CdrError, MessageError
 
 __all__ = [
-    'CdrError', 'ENCAPSULATION_HEADER', 'JointStateData', 'decode_clock', 'decode_joint_state',
-    'encode_clock', 'encode_joint_state', 'joint_state_encoder',
+    'CdrError', 'ENCAPSULATION_HEADER', 'JointStateData', 'NOT_FINITE', 'decode_clock',
+    'decode_joint_state', 'encode_clock', 'encode_joint_state', 'joint_state_decoder',
+    'joint_state_encoder',
 ]
 
 ENCAPSULATION_HEADER = b'\x00\x01\x00\x00'
 """CDR_LE encapsulation identifier + zero options, as ROS 2 (Fast DDS, XCDR1) writes it."""
+
+#: Why :func:`joint_state_decoder` with ``finite=True`` refuses a message.
+NOT_FINITE = 'a position, velocity or effort is not finite (nan or inf)'
 
 _NS_PER_S = 1_000_000_000
 _INT32_MIN = -(2 ** 31)
@@ -315,6 +319,52 @@ def decode_joint_state(data: bytes) -> JointStateData:
         layouts.insert(0, (data[12:prefix_end], st, msg.frame_id, msg.names, *counts))
         del layouts[4:]
     return msg
+
+
+def _layout_of(data: bytes) -> tuple | None:
+    """The cached layout :func:`decode_joint_state` decodes ``data`` with, if any."""
+    for layout in _DECODE_CACHE.get(len(data), ()):
+        if data[12:12 + len(layout[0])] == layout[0]:
+            return layout
+    return None
+
+
+def joint_state_decoder(*, finite: bool = False) -> Callable[[bytes], JointStateData]:
+    """``decode(data)`` for one stream of messages (a subscription): :func:`decode_joint_state`
+    with the layout of the last message kept at hand, so that a stream of one layout (a loop
+    topic) is decoded by one length check, one prefix compare and one ``unpack_from``.
+
+    The same result and errors as :func:`decode_joint_state`; with ``finite``, a message
+    whose position, velocity or effort holds nan or inf raises MessageError(NOT_FINITE).
+    """
+    last: list = [None]  # (size, prefix, prefix end, unpack_from, frame_id, names, i, j, counts)
+    header, new, isfinite = ENCAPSULATION_HEADER, _tuple_new, _isfinite
+
+    def decode(data: bytes) -> JointStateData:
+        """Deserialize CDR bytes of a ``sensor_msgs/msg/JointState`` (times in ns)."""
+        entry = last[0]
+        if entry is not None and data.__class__ is bytes:
+            size, prefix, stop, unpack, frame_id, names, i, j, n_vel, n_eff = entry
+            if len(data) == size and data[12:stop] == prefix and data[:4] == header:
+                v = unpack(data, 4)
+                if v[i] == n_vel and v[j] == n_eff:
+                    # a sum of finite values is finite unless it overflows: check each then
+                    if finite and not isfinite(sum(v)) and not all(map(isfinite, v)):
+                        raise MessageError(NOT_FINITE)
+                    return new(JointStateData, (v[0] * _NS_PER_S + v[1], frame_id, names,
+                                                v[2:i], v[i + 1:j], v[j + 1:]))
+        msg = decode_joint_state(data)
+        layout = _layout_of(data if data.__class__ is bytes else bytes(data))
+        if layout is not None:
+            prefix, st, frame_id, names, n_pos, n_vel, n_eff = layout
+            i = 2 + n_pos
+            last[0] = (len(data), prefix, 12 + len(prefix), st.unpack_from, frame_id, names,
+                       i, i + 1 + n_vel, n_vel, n_eff)
+        if finite and not msg.finite():
+            raise MessageError(NOT_FINITE)
+        return msg
+
+    return decode
 
 
 # --- Clock ------------------------------------------------------------------------------------

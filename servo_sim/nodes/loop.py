@@ -10,19 +10,16 @@ nan or inf in its arrays) is logged and dropped; the node's state stays as it wa
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from servo_sim.core.cdr import decode_joint_state, joint_state_encoder, JointStateData
+from servo_sim.core.cdr import joint_state_decoder, joint_state_encoder, JointStateData
 from servo_sim.errors import MessageError
 from servo_sim.nodes.runtime import LOOP_QOS, raw_publish, SchemaParameters, reject
-
-#: Why a message holding nan or inf is dropped (it would poison the blocks' state).
-NOT_FINITE = 'a position, velocity or effort is not finite (nan or inf)'
 
 
 class TickInputs:
@@ -30,6 +27,7 @@ class TickInputs:
 
     def __init__(self, names: Sequence[str], *, lockstep: bool, trigger: str) -> None:
         self.names = tuple(names)
+        self._count = len(self.names)
         self.lockstep = lockstep
         self.trigger = trigger
         self._by_stamp: dict[int, dict[str, Any]] = {}
@@ -47,29 +45,29 @@ class TickInputs:
         """
         if not self.lockstep:
             self._latest[name] = value
-            if name != self.trigger or len(self._latest) < len(self.names):
+            if name != self.trigger or len(self._latest) < self._count:
                 return None
-            return tuple(self._latest[n] for n in self.names)
+            return tuple(map(self._latest.__getitem__, self.names))
         if stamp_ns <= self.done_ns:
             if stamp_ns != 0 or self.done_ns == 0:
                 return None
             self._by_stamp.clear()
             self.done_ns = -1
             self.restarted = True
-        if len(self.names) == 1:
+        if self._count == 1:
             self.done_ns = stamp_ns
             return (value,)
         by_stamp = self._by_stamp
         slot = by_stamp.setdefault(stamp_ns, {})
         slot[name] = value
-        if len(slot) < len(self.names):
+        if len(slot) < self._count:
             return None
         del by_stamp[stamp_ns]
         if by_stamp:  # incomplete older ticks (lockstep has one in flight): never complete
             for stamp in [s for s in by_stamp if s < stamp_ns]:
                 del by_stamp[stamp]
         self.done_ns = stamp_ns
-        return tuple(slot[n] for n in self.names)
+        return tuple(map(slot.__getitem__, self.names))
 
 
 class BlockNode(Node):
@@ -100,9 +98,12 @@ class BlockNode(Node):
         self.publisher = self.create_publisher(JointState, self.output, LOOP_QOS)
         self._publish = raw_publish(self.publisher)
         self.subscriptions_ = [
-            self.create_subscription(JointState, topic, partial(self._on_message, topic),
-                                     LOOP_QOS, raw=True)
+            self.create_subscription(
+                JointState, topic,
+                partial(self._on_message, topic, joint_state_decoder(finite=True)),
+                LOOP_QOS, raw=True)
             for topic in self.inputs]
+        self._pending_changes = self.params.pending
 
     def _set(self, name: str, value: Any) -> None:
         self.block.set(name, value)
@@ -113,17 +114,19 @@ class BlockNode(Node):
         self.block = self.block_class(self.params.values)
         self.get_logger().info('tick 0 again: a new run, the block state starts afresh')
 
-    def _on_message(self, topic: str, data: bytes) -> None:
+    def _on_message(self, topic: str, decode: Callable[[bytes], JointStateData],
+                    data: bytes) -> None:
+        """One input message: ``decode`` is the subscription's decoder (it refuses nan and
+        inf)."""
         try:
-            msg = decode_joint_state(data)
-            if not msg.finite():
-                raise MessageError(NOT_FINITE)
+            msg = decode(data)
             ready = self.ticks.put(topic, msg.stamp_ns, msg)
             if ready is None:
                 return
             if self.ticks.restarted:
                 self._restart()
-            self.params.apply_pending()
+            if self._pending_changes:
+                self.params.apply_pending()
             out = self.compute(msg.stamp_ns, *ready)
         except (MessageError, IndexError) as err:
             reject(self, topic, err)

@@ -28,7 +28,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from servo_sim.core.cdr import decode_joint_state, encode_clock, joint_state_encoder
+from servo_sim.core.cdr import (decode_joint_state, encode_clock, joint_state_decoder,
+                                joint_state_encoder)
 from servo_sim.core.plant import Plant
 from servo_sim.errors import MessageError
 from servo_sim.nodes.runtime import (LATEST_QOS, LOOP_QOS, main_for, raw_publish,
@@ -58,6 +59,8 @@ class PlantNode(Node):
         self.names = (values['joint_name'],)
         self._state = joint_state_encoder(names=self.names, position=1, velocity=1)
         self._motor = joint_state_encoder(names=self.names, position=1, velocity=1, effort=1)
+        self._decode_command = joint_state_decoder()
+        self._pending_changes = self.params.pending  # accepted, not yet applied
         self.k = 0
         self.started = False
         self._start_requested = False
@@ -192,7 +195,7 @@ class PlantNode(Node):
 
     def _on_command(self, data: bytes) -> None:
         try:
-            msg = decode_joint_state(data)
+            msg = self._decode_command(data)
             volts = msg.effort[0]
             if not math.isfinite(volts):
                 raise MessageError(f'effort[0] is {volts}, not a finite voltage [V]')
@@ -208,11 +211,11 @@ class PlantNode(Node):
             return
         if not self.started or self.done or self.held or stamp != self.k * self.ts_ns:
             return
-        self._last_progress = time.monotonic()
         if self.stalled:
             self.stalled = False
             self.get_logger().info(f'resumed at tick {self.k}')
-        self.params.apply_pending()
+        if self._pending_changes:
+            self.params.apply_pending()
         if self._past_end():
             return  # a shorter duration, set at run time: no tick past it
         self.plant.advance(volts, self.ts_ns, self.disturbance)

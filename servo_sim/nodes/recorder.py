@@ -57,6 +57,7 @@ EVENT_TOPICS = (
 )
 
 _STAMP = struct.Struct('<iI')
+_stamp_from = _STAMP.unpack_from
 #: How often the recorder looks for a loop topic with a second publisher [s].
 _CROWD_CHECK_S = 1.0
 
@@ -64,7 +65,7 @@ _CROWD_CHECK_S = 1.0
 def stamp_of(data: bytes) -> int:
     """Sim time [ns] of a serialized stamped message (header stamp / Clock, after the CDR
     encapsulation header)."""
-    sec, nsec = _STAMP.unpack_from(data, 4)
+    sec, nsec = _stamp_from(data, 4)
     return sec * 1_000_000_000 + nsec
 
 
@@ -107,6 +108,8 @@ class RecorderNode(Node):
         self.writer = BagWriter(Path(output), compression=values['compression'],
                                 custom_data=info, metadata={'servo_sim': info},
                                 overwrite=True)
+        self._write = self.writer.write
+        self._closed = False  # the bag is finished (close())
         self.stop_after = values['stop_after_ticks']
         self._stop_at = self.stop_after or 2 ** 63  # 0 = record until stopped
         self.last_stamp = 0
@@ -181,11 +184,12 @@ class RecorderNode(Node):
         return channel
 
     def _on_loop(self, channel: int, data: bytes) -> None:
-        if self.writer.finished:
+        if self._closed:
             return  # closed: callbacks already queued in the executor still arrive
         try:
-            stamp = stamp_of(data)
-            self.writer.write(channel, data, stamp)
+            sec, nsec = _stamp_from(data, 4)  # stamp_of(data), inlined: 8 calls per tick
+            stamp = sec * 1_000_000_000 + nsec
+            self._write(channel, data, stamp)
         except (StructError, BagError) as err:
             self._reject(channel, err)
             return
@@ -248,6 +252,7 @@ class RecorderNode(Node):
 
     def close(self) -> None:
         """Finish the bag (idempotent)."""
+        self._closed = True
         if not self.writer.finished:
             if self.changes:
                 text = json.dumps(self.changes)

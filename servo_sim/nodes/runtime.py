@@ -15,12 +15,14 @@
 
 from __future__ import annotations
 
+import gc
 import re
 import signal
 import sys
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -84,7 +86,8 @@ class SchemaParameters:
         self._node = node
         self._schema_node = schema_node
         self._specs = params_of(schema_node)
-        self._pending: deque[tuple[str, Value]] = deque()
+        self.pending: deque[tuple[str, Value]] = deque()
+        """Accepted changes not applied yet (empty: nothing to apply)."""
         self._on_change = on_change
         self._started = False
         node.add_on_set_parameters_callback(self._validate)
@@ -97,7 +100,7 @@ class SchemaParameters:
                 raise ParameterError(_first_line(err, spec, node.get_name())) from err
         self.values: dict[str, Value] = {
             name: node.get_parameter(name).value for name in self._specs}
-        self._pending.clear()
+        self.pending.clear()
         self._started = True
 
     def _validate(self, parameters: Sequence[rclpy.Parameter]) -> SetParametersResult:
@@ -115,14 +118,14 @@ class SchemaParameters:
                 return SetParametersResult(successful=False, reason=str(err))
             accepted.append((parameter.name, value))
         if self._started:
-            self._pending.extend(accepted)
+            self.pending.extend(accepted)
         return SetParametersResult(successful=True)
 
     def apply_pending(self) -> bool:
         """Apply queued changes (at a tick boundary); True if any was applied."""
         applied = False
-        while self._pending:
-            name, value = self._pending.popleft()
+        while self.pending:
+            name, value = self.pending.popleft()
             self.values[name] = value
             if self._on_change is not None:
                 self._on_change(name, value)
@@ -238,6 +241,23 @@ def release(executor: Any, nodes: Iterable[Node | None]) -> None:
             node.destroy_node()
 
 
+@contextmanager
+def frozen_heap() -> Iterator[None]:
+    """Leave every object alive now out of the garbage collector's passes while the block
+    runs (``gc.collect()`` then ``gc.freeze()``; ``gc.unfreeze()`` at the end).
+
+    The loop's own short-lived objects are still collected, but a full collection no longer
+    walks the long-lived heap of rclpy, numpy and the nodes built before the loop: in a
+    ``--single-process`` run such a pass took 26-33 ms, 26-33 periods at 1 kHz.
+    """
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def spin(nodes: Iterable[Node], *, until: Callable[[], bool] | None = None,
          executor: Any = None) -> None:
     """Run callbacks of ``nodes`` until shutdown (or ``until()`` is true).
@@ -255,8 +275,9 @@ def spin(nodes: Iterable[Node], *, until: Callable[[], bool] | None = None,
         executor.add_node(node)
     spinner = Spinner(executor, nodes[0])
     try:
-        while nodes[0].context.ok() and not (until and until()):
-            spinner.spin()
+        with frozen_heap():
+            while nodes[0].context.ok() and not (until and until()):
+                spinner.spin()
     finally:
         if own:
             release(executor, ())

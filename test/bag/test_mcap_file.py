@@ -145,3 +145,23 @@ def test_library_reader_reads_every_message_back_with_crcs_checked():
 def test_unknown_compression_is_refused():
     with pytest.raises(BagError, match='brotli'):
         McapFileWriter(io.BytesIO(), compression='brotli')
+
+
+def test_counts_and_times_are_exact_while_messages_wait_in_the_open_chunk():
+    """Messages are serialized when their chunk is written; the counters must not wait."""
+    calls = [c for c in _calls(seed=5, messages=400) if c[0] == 'message']
+    writer = McapFileWriter(io.BytesIO(), chunk_size=4096, chunk_messages=50,
+                            compression='')
+    writer.start()
+    for channel in (1, 2, 3):
+        writer.register_channel(f'/t{channel}', 'cdr', 0, {})
+    counts: dict = {}
+    for n, (_, channel, log_time, data, publish_time, sequence) in enumerate(calls, 1):
+        writer.add_message(channel, log_time, data, publish_time, sequence)
+        counts[channel] = counts.get(channel, 0) + 1
+        assert writer.message_count == n
+        if n % 7 == 0 or n < 5:  # reading the times or counts serializes the open chunk
+            assert writer.channel_message_counts == counts
+            assert writer.message_start_time == min(c[2] for c in calls[:n])
+            assert writer.message_end_time == max(c[2] for c in calls[:n])
+    writer.finish()

@@ -319,3 +319,23 @@ def test_log_time_order_across_topics(tmp_path):
         assert [m.log_time_ns for m in reader.messages(['/b'], start_ns=10, end_ns=60)] == \
             [20, 40]
         assert not math.isnan(reader.duration_ns) and reader.duration_ns == 60
+
+
+def test_sequence_numbers_count_each_topic_from_one(tmp_path):
+    """The MCAP sequence of a message is its 1-based number on its topic."""
+    with BagWriter(tmp_path / 'seq', chunk_messages=3) as writer:
+        clock = writer.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+        writer.add_topic('/other', 'rosgraph_msgs/msg/Clock')
+        for k in range(10):
+            writer.write(clock, encode_clock(k), k)
+            if k % 3 == 0:
+                writer.write('/other', encode_clock(k), k)
+        with pytest.raises(BagError, match='unknown topic'):
+            writer.write(99, encode_clock(0), 0)
+    with open(tmp_path / 'seq' / 'seq_0.mcap', 'rb') as stream:
+        got = [(channel.topic, message.sequence)
+               for _, channel, message in make_reader(stream).iter_messages()]
+    assert [s for t, s in got if t == '/clock'] == list(range(1, 11))
+    assert [s for t, s in got if t == '/other'] == [1, 2, 3, 4]
+    with pytest.raises(BagError, match='already finished'):
+        writer.write(clock, encode_clock(0), 0)

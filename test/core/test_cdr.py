@@ -1,5 +1,6 @@
 """servo_sim.core.cdr against rclpy (rmw_fastrtps) and rosbags, on a table of messages."""
 import math
+import re
 import struct
 
 import numpy as np
@@ -10,11 +11,16 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from servo_sim.core.cdr import (CdrError, decode_clock, decode_joint_state, encode_clock,
-                                encode_joint_state, joint_state_encoder, JointStateData)
+                                encode_joint_state, joint_state_decoder, joint_state_encoder,
+                                JointStateData, NOT_FINITE)
+from servo_sim.errors import MessageError
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 NAN = float('nan')
 INF = float('inf')
+
+GOOD_STREAM = encode_joint_state(stamp_ns=5, frame_id='f', names=('joint1',),
+                                 position=(1.0,), velocity=(2.0,))
 
 # (stamp_ns, frame_id, names, position, velocity, effort)
 CASES = {
@@ -177,6 +183,72 @@ def test_layouts_sharing_a_length_do_not_mix():
     for _ in range(2):
         assert decode_joint_state(a)[4:] == ((1.0,), (2.0, 3.0))
         assert decode_joint_state(b)[4:] == ((1.0, 2.0), (3.0,))
+
+
+def test_stream_decoder_equals_decode_joint_state_whatever_comes_next():
+    """One decoder fed the whole table twice, in an order that changes layout every message
+    and repeats each (the kept layout must neither stick nor mix): the same values as
+    decode_joint_state, bit for bit."""
+    decode = joint_state_decoder()
+    for name in sorted(CASES) * 2:
+        data = _encode(CASES[name])
+        for form in (data, data, bytearray(data), memoryview(data)):
+            got = decode(form)
+            assert isinstance(got, JointStateData)
+            _same(got, CASES[name])
+
+
+def test_stream_decoder_keeps_layouts_sharing_a_length_apart():
+    a = encode_joint_state(stamp_ns=1, names=('j',), position=(0.0,), velocity=(1.0,),
+                           effort=(2.0, 3.0))
+    b = encode_joint_state(stamp_ns=2, names=('j',), position=(0.0,), velocity=(1.0, 2.0),
+                           effort=(3.0,))
+    c = encode_joint_state(stamp_ns=3, names=('k',), position=(0.0,), velocity=(1.0,),
+                           effort=(2.0, 3.0))
+    decode = joint_state_decoder()
+    for data, want in [(a, a), (b, b), (a, a), (c, c), (a, a)] * 2:
+        assert decode(data) == decode_joint_state(want)
+
+
+@pytest.mark.parametrize('values', [
+    ((NAN,), (), ()), ((1.0,), (INF,), ()), ((1.0,), (2.0,), (-INF,)),
+    ((1.0, NAN), (2.0,), (3.0,)), ((INF,), (-INF,), ()),
+], ids=['nan_position', 'inf_velocity', 'minus_inf_effort', 'second_position', 'inf_minus_inf'])
+def test_stream_decoder_refuses_nan_and_inf_when_asked(values):
+    position, velocity, effort = values
+    good = encode_joint_state(stamp_ns=1, names=('j',), position=(0.0,) * len(position),
+                              velocity=(0.0,) * len(velocity), effort=(0.0,) * len(effort))
+    bad = encode_joint_state(stamp_ns=2, names=('j',), position=position, velocity=velocity,
+                             effort=effort)
+    strict, lenient = joint_state_decoder(finite=True), joint_state_decoder()
+    refused = pytest.raises(MessageError, match=re.escape(NOT_FINITE))
+    with refused:
+        strict(bad)  # a first message: the layout is not kept yet
+    assert strict(good).position == (0.0,) * len(position)
+    with refused:
+        strict(bad)  # the same layout as the kept one
+    for _ in range(2):
+        _same(lenient(bad), (2, '', ('j',), position, velocity, effort))
+
+
+def test_stream_decoder_passes_finite_values_whose_sum_overflows():
+    big = 1.7976931348623157e308
+    data = encode_joint_state(stamp_ns=1, names=('j',), position=(big,), velocity=(big,))
+    decode = joint_state_decoder(finite=True)
+    for _ in range(2):
+        assert decode(data).position == (big,)
+
+
+@pytest.mark.parametrize('data', [
+    b'', b'\x00\x00\x00\x00' + GOOD_STREAM[4:], GOOD_STREAM[:-1], GOOD_STREAM[:20],
+    GOOD_STREAM[:17] + b'\x01' + GOOD_STREAM[18:],
+], ids=['empty', 'big_endian', 'cut_1', 'cut_20', 'no_nul'])
+def test_stream_decoder_raises_cdr_error_after_a_good_message(data):
+    decode = joint_state_decoder(finite=True)
+    decode(GOOD_STREAM)
+    with pytest.raises(CdrError):
+        decode(data)
+    assert decode(GOOD_STREAM) == decode_joint_state(GOOD_STREAM)
 
 
 @pytest.mark.parametrize('stamp_ns', [0, 1, 999_999_999, 10**9, -1, -10**9 - 1,
