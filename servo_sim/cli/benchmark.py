@@ -886,11 +886,12 @@ def bench_recorder(report: Report, settings: Settings, trace: engine.Trace,
     report.row('MCAP writing: McapFileWriter (in BagWriter)', f'{_num(best)} msg/s',
                f'mcap library Writer {_num(library)} msg/s', f'{_num(best / library)} x',
                'same bytes (test/bag/test_mcap_file.py), both to a file, fsync at the end')
-    ours, theirs = codec_decode_us(messages)
-    out.update(decode_us=ours, rclpy_deserialize_us=theirs)
-    report.row('JointState decode (servo_sim.core.cdr)', f'{_num(ours)} us',
-               f'rclpy deserialize {_num(theirs)} us', f'{_num(theirs / ours)} x',
-               'why the nodes subscribe raw')
+    stream, generic_decode, theirs = codec_decode_us(messages)
+    out.update(decode_us=stream, decode_generic_us=generic_decode, rclpy_deserialize_us=theirs)
+    report.row('JointState decode (core.cdr.joint_state_decoder)', f'{_num(stream)} us',
+               f'decode_joint_state {_num(generic_decode)} us, rclpy deserialize '
+               f'{_num(theirs)} us', f'{_num(theirs / stream)} x',
+               "the nodes' path (nan/inf check included); why they subscribe raw")
     layout, generic, rclpy_us = codec_encode_us()
     out.update(encode_layout_us=layout, encode_generic_us=generic,
                rclpy_serialize_us=rclpy_us)
@@ -899,22 +900,28 @@ def bench_recorder(report: Report, settings: Settings, trace: engine.Trace,
                f'{_num(generic / layout)} x', "the nodes' path: one layout built once")
 
 
+def _mean_us(call: Callable[[int], Any], count: int) -> float:
+    """Mean wall time [us] of ``call(k)`` over k = 0 .. count-1."""
+    start = time.perf_counter()
+    for k in range(count):
+        call(k)
+    return (time.perf_counter() - start) / count * 1e6
+
+
 def codec_decode_us(messages: list[tuple[int, bytes, int]], count: int = 20000
-                    ) -> tuple[float, float]:
-    """Mean decode time [us] of a recorded JointState: our codec vs rclpy's."""
+                    ) -> tuple[float, float, float]:
+    """Mean decode time [us] of a recorded JointState: the stream decoder the nodes use
+    (one per subscription, nan/inf refused), the generic decode_joint_state, rclpy's
+    deserialize_message."""
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
 
-    from servo_sim.core.cdr import decode_joint_state
+    from servo_sim.core.cdr import decode_joint_state, joint_state_decoder
     data = next(d for _, d, _ in messages if len(d) > 40)
-    start = time.perf_counter()
-    for _ in range(count):
-        decode_joint_state(data)
-    ours = (time.perf_counter() - start) / count * 1e6
-    start = time.perf_counter()
-    for _ in range(count):
-        deserialize_message(data, JointState)
-    return ours, (time.perf_counter() - start) / count * 1e6
+    decode = joint_state_decoder(finite=True)
+    return (_mean_us(lambda _: decode(data), count),
+            _mean_us(lambda _: decode_joint_state(data), count),
+            _mean_us(lambda _: deserialize_message(data, JointState), count))
 
 
 def codec_encode_us(count: int = 20000) -> tuple[float, float, float]:
@@ -928,19 +935,11 @@ def codec_encode_us(count: int = 20000) -> tuple[float, float, float]:
     names = ('joint1',)
     encode = joint_state_encoder(names=names, position=1, velocity=1)
     position, velocity = (0.5,), (-1.25,)
-    start = time.perf_counter()
-    for k in range(count):
-        encode(k, position, velocity)
-    layout = (time.perf_counter() - start) / count * 1e6
-    start = time.perf_counter()
-    for k in range(count):
-        encode_joint_state(stamp_ns=k, names=names, position=position, velocity=velocity)
-    generic = (time.perf_counter() - start) / count * 1e6
     msg = JointState(name=list(names), position=list(position), velocity=list(velocity))
-    start = time.perf_counter()
-    for _ in range(count):
-        serialize_message(msg)
-    return layout, generic, (time.perf_counter() - start) / count * 1e6
+    return (_mean_us(lambda k: encode(k, position, velocity), count),
+            _mean_us(lambda k: encode_joint_state(stamp_ns=k, names=names, position=position,
+                                                  velocity=velocity), count),
+            _mean_us(lambda _: serialize_message(msg), count))
 
 
 # -- main ----------------------------------------------------------------------------------

@@ -27,6 +27,7 @@ from servo_sim.params import PLANT, Value, defaults, tick_ns, validate
 _NO_FRICTION, _LUGRE, _COULOMB = 'none', 'lugre', 'coulomb_viscous'
 _TOL_THETA = 1e-10   # local error bound of a LuGre sub-step on theta_m [rad]
 _MAX_DEPTH = 12      # at most 2**12 refinements of one sub-step
+_TWICE = (0, 1)
 _FAST_SLIDING = 20.0  # |omega| / omega_sk above which LuGre is Coulomb + viscous
 
 
@@ -267,6 +268,7 @@ class Plant:
         self._backlash = p['backlash.half_width'] if p['backlash.enabled'] else -1.0
         self._substeps = p['substeps']
         self._maps: dict[int, Propagators] = {}
+        self._level_cache: dict[tuple[float, bool], list[tuple[float, ...]]] = {}
         # sliding fast path threshold [rad/s] (0: off, e.g. without a Stribeck curve scale)
         self._w_fast = _FAST_SLIDING * self._wsk if self._a0 + self._a1 > 0.0 else 0.0
 
@@ -385,45 +387,64 @@ class Plant:
                 w1 = x1[1]
                 g = self._a0 + self._a1 * math.exp(-abs(w1) / self._wsk)
                 return x1[0], w1, x1[2], s * g / self._lam0
-        return self._refine(x, u, m_r, maps.h, 0, mode == 1)
+        limited = mode == 1
+        return self._refine(x, u, m_r, self._levels(maps.h, limited), 0, limited)
 
-    def _refine(self, x: tuple[float, float, float, float], u: float, m_r: float, h: float,
-                depth: int, limited: bool,
+    def _levels(self, h: float, limited: bool) -> list[tuple[float, ...]]:
+        """Step-size constants of :meth:`_midpoint` for h / 2**depth, depth 0 .. _MAX_DEPTH + 1
+        (computed once per sub-step length and current limiter state)."""
+        key = (h, limited)
+        levels = self._level_cache.get(key)
+        if levels is None:
+            levels = []
+            j, l_a, r, c, km, ke, lam0 = (self._j, self._l, self._r, self._c, self._km,
+                                          self._ke, self._lam0)
+            for _ in range(_MAX_DEPTH + 2):
+                jh = 2.0 * j / h
+                q = 2.0 * l_a / h
+                d1 = q + r
+                d2 = jh + c if limited else jh + c + km * ke / d1
+                levels.append((h, jh, q, d1, d2, lam0 * h))
+                h = 0.5 * h
+            self._level_cache[key] = levels
+        return levels
+
+    def _refine(self, x: tuple[float, float, float, float], u: float, m_r: float,
+                levels: list[tuple[float, ...]], depth: int, limited: bool,
                 full: tuple[float, float, float, float] | None = None
                 ) -> tuple[float, float, float, float]:
-        """Step ``h`` from ``x``: one step against two half steps; accept (extrapolated) if
-        they agree on theta_m within _TOL_THETA, else refine each half."""
+        """Step ``levels[depth]`` from ``x``: one step against two half steps; accept
+        (extrapolated) if they agree on theta_m within _TOL_THETA, else refine each half."""
+        step, halves = levels[depth], levels[depth + 1]
         if full is None:
-            full = self._midpoint(x, u, m_r, h, limited)
-        first = self._midpoint(x, u, m_r, 0.5 * h, limited)
-        half = self._midpoint(first, u, m_r, 0.5 * h, limited)
+            full = self._midpoint(x, u, m_r, step, limited)
+        first = self._midpoint(x, u, m_r, halves, limited)
+        half = self._midpoint(first, u, m_r, halves, limited)
         if depth >= _MAX_DEPTH or abs(full[2] - half[2]) < _TOL_THETA:
             return ((4.0 * half[0] - full[0]) / 3.0, (4.0 * half[1] - full[1]) / 3.0,
                     (4.0 * half[2] - full[2]) / 3.0, (4.0 * half[3] - full[3]) / 3.0)
-        mid = self._refine(x, u, m_r, 0.5 * h, depth + 1, limited, first)
-        return self._refine(mid, u, m_r, 0.5 * h, depth + 1, limited)
+        mid = self._refine(x, u, m_r, levels, depth + 1, limited, first)
+        return self._refine(mid, u, m_r, levels, depth + 1, limited)
 
-    def _midpoint(self, x: tuple[float, float, float, float], u: float, m_r: float, h: float,
-                  limited: bool) -> tuple[float, float, float, float]:
-        """One implicit-midpoint LuGre step of ``h`` [s] from ``x`` (exact bristle relaxation
-        at a frozen rate); the armature current is held at the limit when ``limited``."""
+    def _midpoint(self, x: tuple[float, float, float, float], u: float, m_r: float,
+                  step: tuple[float, ...], limited: bool) -> tuple[float, float, float, float]:
+        """One implicit-midpoint LuGre step from ``x`` (exact bristle relaxation at a frozen
+        rate); ``step`` = (h [s], 2J/h, 2L/h, 2L/h + R, d2, lambda_0 h) from :meth:`_levels`;
+        the armature current is held at the limit when ``limited``."""
         i0, w0, th0, z0 = x
-        r, l_a, km, ke = self._r, self._l, self._km, self._ke
-        jh = 2.0 * self._j / h
+        h, jh, q, d1, d2, lam0_h = step
+        km = self._km
         if limited:
-            d2 = jh + self._c
             p2 = jh * w0 - m_r + km * i0
         else:
-            d1 = 2.0 * l_a / h + r
-            p1 = u + 2.0 * l_a / h * i0
-            d2 = jh + self._c + km * ke / d1
+            p1 = u + q * i0
             p2 = jh * w0 - m_r + km * p1 / d1
         # solve d2*wm + friction(wm) = p2 for the midpoint speed wm
         lam0, lam1, a0, a1, wsk = self._lam0, self._lam1, self._a0, self._a1, self._wsk
         exp, expm1 = math.exp, math.expm1
-        wa = w0
-        for _ in range(2):  # relaxation rate frozen at w0, then at the midpoint
-            speed = abs(wa)
+        wm = w0
+        for _ in _TWICE:  # relaxation rate frozen at w0, then at the midpoint
+            speed = abs(wm)
             g = a0 + a1 * exp(-speed / wsk)
             y = (lam0 * speed / g if g > 0.0 else 0.0) * h
             e = exp(-y)
@@ -432,14 +453,13 @@ class Plant:
             # psi(y) = (y - 1 + e^-y) / y^2, by its series for small y
             psi = 0.5 - y / 6.0 + y * y / 24.0 if y < 1e-3 else (y + m1) / (y * y)
             # exact z for frozen rate: z_avg = h*psi*wm + z0*phi, z1 = h*phi*wm + z0*e
-            wa = ((p2 - lam0 * z0 * phi - lam1 * z0 * (e - 1.0) / h)
-                  / (d2 + lam0 * h * psi + lam1 * phi))
-        wm = wa
+            wm = ((p2 - lam0 * z0 * phi - lam1 * z0 * (e - 1.0) / h)
+                  / (d2 + lam0_h * psi + lam1 * phi))
         z1 = h * phi * wm + z0 * e
         if limited:
             return i0, 2.0 * wm - w0, th0 + h * wm, z1
-        im = (p1 - ke * wm) / d1
-        i1 = 2.0 * im - i0 if l_a > 0.0 else im
+        im = (p1 - self._ke * wm) / d1
+        i1 = 2.0 * im - i0 if self._l > 0.0 else im
         return i1, 2.0 * wm - w0, th0 + h * wm, z1
 
     def _coulomb(self, maps: Propagators, mode: int, x: tuple[float, float, float, float],
