@@ -391,8 +391,9 @@ class Plant:
         return self._refine(x, u, m_r, self._levels(maps.h, limited), 0, limited)
 
     def _levels(self, h: float, limited: bool) -> list[tuple[float, ...]]:
-        """Step-size constants of :meth:`_midpoint` for h / 2**depth, depth 0 .. _MAX_DEPTH + 1
-        (computed once per sub-step length and current limiter state)."""
+        """The constants of :meth:`_midpoint` for steps h / 2**depth, depth 0 .. _MAX_DEPTH + 1
+        (computed once per sub-step length and limiter state): (h [s], 2J/h, 2L/h, 2L/h + R,
+        d2, lambda_0 h, K_m, K_e, lambda_0, lambda_1, alpha_0, alpha_1, omega_sk, L > 0)."""
         key = (h, limited)
         levels = self._level_cache.get(key)
         if levels is None:
@@ -404,7 +405,8 @@ class Plant:
                 q = 2.0 * l_a / h
                 d1 = q + r
                 d2 = jh + c if limited else jh + c + km * ke / d1
-                levels.append((h, jh, q, d1, d2, lam0 * h))
+                levels.append((h, jh, q, d1, d2, lam0 * h, km, ke, lam0, self._lam1,
+                               self._a0, self._a1, self._wsk, l_a > 0.0))
                 h = 0.5 * h
             self._level_cache[key] = levels
         return levels
@@ -429,18 +431,16 @@ class Plant:
     def _midpoint(self, x: tuple[float, float, float, float], u: float, m_r: float,
                   step: tuple[float, ...], limited: bool) -> tuple[float, float, float, float]:
         """One implicit-midpoint LuGre step from ``x`` (exact bristle relaxation at a frozen
-        rate); ``step`` = (h [s], 2J/h, 2L/h, 2L/h + R, d2, lambda_0 h) from :meth:`_levels`;
-        the armature current is held at the limit when ``limited``."""
+        rate); ``step`` holds its length h [s] and the constants (:meth:`_levels`); the
+        armature current is held at the limit when ``limited``."""
         i0, w0, th0, z0 = x
-        h, jh, q, d1, d2, lam0_h = step
-        km = self._km
+        h, jh, q, d1, d2, lam0_h, km, ke, lam0, lam1, a0, a1, wsk, inductive = step
         if limited:
             p2 = jh * w0 - m_r + km * i0
         else:
             p1 = u + q * i0
             p2 = jh * w0 - m_r + km * p1 / d1
         # solve d2*wm + friction(wm) = p2 for the midpoint speed wm
-        lam0, lam1, a0, a1, wsk = self._lam0, self._lam1, self._a0, self._a1, self._wsk
         exp, expm1 = math.exp, math.expm1
         wm = w0
         for _ in _TWICE:  # relaxation rate frozen at w0, then at the midpoint
@@ -458,8 +458,8 @@ class Plant:
         z1 = h * phi * wm + z0 * e
         if limited:
             return i0, 2.0 * wm - w0, th0 + h * wm, z1
-        im = (p1 - self._ke * wm) / d1
-        i1 = 2.0 * im - i0 if self._l > 0.0 else im
+        im = (p1 - ke * wm) / d1
+        i1 = 2.0 * im - i0 if inductive else im
         return i1, 2.0 * wm - w0, th0 + h * wm, z1
 
     def _coulomb(self, maps: Propagators, mode: int, x: tuple[float, float, float, float],
