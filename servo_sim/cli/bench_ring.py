@@ -423,7 +423,7 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from servo_sim.nodes.runtime import spin
+    from servo_sim.nodes.runtime import frozen_heap, spin
     parser = argparse.ArgumentParser(prog='bench_ring')
     parser.add_argument('role')
     parser.add_argument('--ticks', type=int, required=True)
@@ -432,8 +432,9 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=[])
     node = None
     try:
-        node = make_ring_node(args.role, ticks=args.ticks, namespace=args.namespace)
-        spin([node])
+        with frozen_heap():  # as a servo_sim node process (runtime.main_for)
+            node = make_ring_node(args.role, ticks=args.ticks, namespace=args.namespace)
+            spin([node])
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

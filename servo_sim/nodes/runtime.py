@@ -248,7 +248,9 @@ def frozen_heap() -> Iterator[None]:
 
     The loop's own short-lived objects are still collected, but a full collection no longer
     walks the long-lived heap of rclpy, numpy and the nodes built before the loop: in a
-    ``--single-process`` run such a pass took 26-33 ms, 26-33 periods at 1 kHz.
+    ``--single-process`` run such a pass took 26-33 ms, 26-33 periods at 1 kHz.  Enter it
+    where nobody waits yet (a node process: before its node exists; the runner: before the
+    plant starts): the first ``gc.collect()`` takes a while in a fresh process.
     """
     gc.collect()
     gc.freeze()
@@ -275,9 +277,8 @@ def spin(nodes: Iterable[Node], *, until: Callable[[], bool] | None = None,
         executor.add_node(node)
     spinner = Spinner(executor, nodes[0])
     try:
-        with frozen_heap():
-            while nodes[0].context.ok() and not (until and until()):
-                spinner.spin()
+        while nodes[0].context.ok() and not (until and until()):
+            spinner.spin()
     finally:
         if own:
             release(executor, ())
@@ -343,8 +344,9 @@ def main_for(factory: type[Node], args: list[str] | None = None) -> int:
         return 2
     node = None
     try:
-        node = factory()
-        spin([node], until=stop)
+        with frozen_heap():  # before the node exists: no one waits for it yet
+            node = factory()
+            spin([node], until=stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ServoSimError as err:
