@@ -886,11 +886,13 @@ def bench_recorder(report: Report, settings: Settings, trace: engine.Trace,
     report.row('MCAP writing: McapFileWriter (in BagWriter)', f'{_num(best)} msg/s',
                f'mcap library Writer {_num(library)} msg/s', f'{_num(best / library)} x',
                'same bytes (test/bag/test_mcap_file.py), both to a file, fsync at the end')
-    stream, generic_decode, theirs = codec_decode_us(messages)
-    out.update(decode_us=stream, decode_generic_us=generic_decode, rclpy_deserialize_us=theirs)
+    stream, generic_decode, checked, theirs = codec_decode_us(messages)
+    out.update(decode_us=stream, decode_generic_us=generic_decode,
+               decode_generic_finite_us=checked, rclpy_deserialize_us=theirs)
     report.row('JointState decode (core.cdr.joint_state_decoder)', f'{_num(stream)} us',
-               f'decode_joint_state {_num(generic_decode)} us, rclpy deserialize '
-               f'{_num(theirs)} us', f'{_num(theirs / stream)} x',
+               f'decode_joint_state {_num(generic_decode)} us (+ finite() '
+               f'{_num(checked)} us), rclpy deserialize {_num(theirs)} us',
+               f'{_num(theirs / stream)} x',
                "the nodes' path (nan/inf check included); why they subscribe raw")
     layout, generic, rclpy_us = codec_encode_us()
     out.update(encode_layout_us=layout, encode_generic_us=generic,
@@ -908,10 +910,22 @@ def _mean_us(call: Callable[[int], Any], count: int) -> float:
     return (time.perf_counter() - start) / count * 1e6
 
 
+def _best_means_us(calls: tuple[Callable[[int], Any], ...], count: int,
+                   rounds: int = 3) -> tuple[float, ...]:
+    """The best of ``rounds`` :func:`_mean_us` of each call, the calls taking turns (so that
+    the first one does not pay alone for a cold start)."""
+    best = [math.inf] * len(calls)
+    for _ in range(rounds):
+        for i, call in enumerate(calls):
+            best[i] = min(best[i], _mean_us(call, count))
+    return tuple(best)
+
+
 def codec_decode_us(messages: list[tuple[int, bytes, int]], count: int = 20000
-                    ) -> tuple[float, float, float]:
-    """Mean decode time [us] of a recorded JointState: the stream decoder the nodes use
-    (one per subscription, nan/inf refused), the generic decode_joint_state, rclpy's
+                    ) -> tuple[float, float, float, float]:
+    """Mean decode time [us] of a recorded JointState (best of 3 rounds): the stream decoder
+    the nodes use (one per subscription, nan/inf refused), the generic decode_joint_state
+    without and with ``finite()`` (the nodes' path before the stream decoder), rclpy's
     deserialize_message."""
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
@@ -919,15 +933,17 @@ def codec_decode_us(messages: list[tuple[int, bytes, int]], count: int = 20000
     from servo_sim.core.cdr import decode_joint_state, joint_state_decoder
     data = next(d for _, d, _ in messages if len(d) > 40)
     decode = joint_state_decoder(finite=True)
-    return (_mean_us(lambda _: decode(data), count),
-            _mean_us(lambda _: decode_joint_state(data), count),
-            _mean_us(lambda _: deserialize_message(data, JointState), count))
+    stream, generic, checked, theirs = _best_means_us(
+        (lambda _: decode(data), lambda _: decode_joint_state(data),
+         lambda _: decode_joint_state(data).finite(),
+         lambda _: deserialize_message(data, JointState)), count)
+    return stream, generic, checked, theirs
 
 
 def codec_encode_us(count: int = 20000) -> tuple[float, float, float]:
-    """Mean encode time [us] of the plant's joint_states (1 joint, position and velocity):
-    the layout encoder the nodes use, the generic encode_joint_state, rclpy's
-    serialize_message of a prebuilt message (same bytes, :mod:`test.core.test_cdr`)."""
+    """Mean encode time [us] of the plant's joint_states (1 joint, position and velocity;
+    best of 3 rounds): the layout encoder the nodes use, the generic encode_joint_state,
+    rclpy's serialize_message of a prebuilt message (same bytes, :mod:`test.core.test_cdr`)."""
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
@@ -936,10 +952,12 @@ def codec_encode_us(count: int = 20000) -> tuple[float, float, float]:
     encode = joint_state_encoder(names=names, position=1, velocity=1)
     position, velocity = (0.5,), (-1.25,)
     msg = JointState(name=list(names), position=list(position), velocity=list(velocity))
-    return (_mean_us(lambda k: encode(k, position, velocity), count),
-            _mean_us(lambda k: encode_joint_state(stamp_ns=k, names=names, position=position,
-                                                  velocity=velocity), count),
-            _mean_us(lambda _: serialize_message(msg), count))
+    layout, generic, theirs = _best_means_us(
+        (lambda k: encode(k, position, velocity),
+         lambda k: encode_joint_state(stamp_ns=k, names=names, position=position,
+                                      velocity=velocity),
+         lambda _: serialize_message(msg)), count)
+    return layout, generic, theirs
 
 
 # -- main ----------------------------------------------------------------------------------
