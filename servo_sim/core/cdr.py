@@ -321,10 +321,12 @@ def decode_joint_state(data: bytes) -> JointStateData:
     return msg
 
 
-def _layout_of(data: bytes) -> tuple | None:
-    """The cached layout :func:`decode_joint_state` decodes ``data`` with, if any."""
+def _layout_of(data: bytes, msg: JointStateData) -> tuple | None:
+    """The cached layout :func:`decode_joint_state` decoded ``data`` (into ``msg``) with, if
+    any (layouts of one length can share a prefix: the array counts tell them apart)."""
     for layout in _DECODE_CACHE.get(len(data), ()):
-        if data[12:12 + len(layout[0])] == layout[0]:
+        if (data[12:12 + len(layout[0])] == layout[0] and layout[5] == len(msg.velocity)
+                and layout[6] == len(msg.effort)):
             return layout
     return None
 
@@ -354,7 +356,7 @@ def joint_state_decoder(*, finite: bool = False) -> Callable[[bytes], JointState
                     return new(JointStateData, (v[0] * _NS_PER_S + v[1], frame_id, names,
                                                 v[2:i], v[i + 1:j], v[j + 1:]))
         msg = decode_joint_state(data)
-        layout = _layout_of(data if data.__class__ is bytes else bytes(data))
+        layout = _layout_of(data if data.__class__ is bytes else bytes(data), msg)
         if layout is not None:
             prefix, st, frame_id, names, n_pos, n_vel, n_eff = layout
             i = 2 + n_pos

@@ -210,6 +210,27 @@ def test_stream_decoder_keeps_layouts_sharing_a_length_apart():
         assert decode(data) == decode_joint_state(want)
 
 
+def test_stream_decoder_keeps_its_own_layout_when_another_shares_length_and_prefix(
+        monkeypatch):
+    """Both layouts cached (the other one first): a stream of one of them must keep its own
+    layout and stay on the fast path (no call of decode_joint_state after the first)."""
+    import servo_sim.core.cdr as cdr
+    a = encode_joint_state(stamp_ns=1, names=('j',), position=(0.0,), velocity=(1.0,),
+                           effort=(2.0, 3.0))
+    b = encode_joint_state(stamp_ns=2, names=('j',), position=(0.0,), velocity=(1.0, 2.0),
+                           effort=(3.0,))
+    decode_joint_state(a)
+    decode_joint_state(b)
+    decode = joint_state_decoder()
+    assert decode(a)[4:] == ((1.0,), (2.0, 3.0))
+    slow = []
+    monkeypatch.setattr(cdr, 'decode_joint_state',
+                        lambda data: slow.append(data) or decode_joint_state(data))
+    for _ in range(3):
+        assert decode(a)[4:] == ((1.0,), (2.0, 3.0))
+    assert slow == []
+
+
 @pytest.mark.parametrize('values', [
     ((NAN,), (), ()), ((1.0,), (INF,), ()), ((1.0,), (2.0,), (-INF,)),
     ((1.0, NAN), (2.0,), (3.0,)), ((INF,), (-INF,), ()),
