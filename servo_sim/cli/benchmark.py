@@ -68,7 +68,7 @@ class Settings:
     def of(cls, quick: bool, repeat: int | None) -> 'Settings':
         """Quick smoke sizes or the full run."""
         if quick:
-            return cls(True, repeat or 1, 1, 0.5, 1.0, 1000)
+            return cls(True, repeat or 1, 1, 0.5, 2.0, 1000)
         return cls(False, repeat or 3, 20, 5.0, 5.0, 5000)
 
 
@@ -745,6 +745,9 @@ def bench_realtime(report: Report, settings: Settings, config: Config, preset: s
     sleep = deadline_loop(period, duration)
     timer = rcl_timer(period, duration, domains)
     out.update(graph=graph, sleep_loop=sleep, rcl_timer=timer)
+    if graph and 'latency_p50_us' not in graph:
+        report.note('no loop latency: no drive_command for a published tick came back to the '
+                    'plant before its last diagnostics')
     if graph:
         ticks = graph.get('tick', float('nan'))
         misses = graph.get('deadline_misses', float('nan'))
