@@ -710,13 +710,19 @@ def _diagnostics(bag: Path) -> dict[str, float]:
 
 
 def _realtime_run(config: Config, preset: str, duration: float, domains: Domains,
-                  workdir: Path) -> dict[str, float]:
+                  workdir: Path) -> dict[str, Any]:
+    """The last plant diagnostics of a real-time run; a bag whose diagnostics hold no
+    latency is kept for a look (its path under ``kept_bag``)."""
     from servo_sim.cli.experiment import Runner
     with domains.fresh() as (domain, namespace):
         out = workdir / f'realtime_{domain}'
         Runner(name=preset, config=config, out=out, duration=duration, mode='realtime',
                namespace=namespace, progress=False, drain_timeout=DRAIN_TIMEOUT_S).run()
-    values = _diagnostics(out)
+    values: dict[str, Any] = dict(_diagnostics(out))
+    if values and 'latency_p50_us' not in values:
+        kept = Path(tempfile.mkdtemp(prefix='servo_bench_rt_no_latency_')) / out.name
+        shutil.move(str(out), kept)
+        values['kept_bag'] = str(kept)
     shutil.rmtree(out, ignore_errors=True)
     if not values:
         raise RuntimeError('no plant diagnostics in the real-time bag')
@@ -747,7 +753,7 @@ def bench_realtime(report: Report, settings: Settings, config: Config, preset: s
     out.update(graph=graph, sleep_loop=sleep, rcl_timer=timer)
     if graph and 'latency_p50_us' not in graph:
         report.note('no loop latency: no drive_command for a published tick came back to the '
-                    'plant before its last diagnostics')
+                    f'plant before its last diagnostics; the bag is kept: {graph.get("kept_bag")}')
     if graph:
         ticks = graph.get('tick', float('nan'))
         misses = graph.get('deadline_misses', float('nan'))
