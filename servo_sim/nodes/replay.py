@@ -391,6 +391,11 @@ class ReplayNode(Node):
             executor.spin()
         except ExternalShutdownException:
             pass  # Ctrl-C/SIGTERM: the main thread ends the replay
+        except Exception:
+            # Ctrl-C/SIGTERM shut the context down between two waits: rcl's RCLError
+            # ("the given context is not valid"); the main thread ends the replay
+            if executor.context.ok():
+                raise
 
     def destroy_node(self) -> None:
         """Stop the ``~/resume`` thread (if any), then destroy the node."""
