@@ -109,7 +109,6 @@ class RecorderNode(Node):
                                 custom_data=info, metadata={'servo_sim': info},
                                 overwrite=True)
         self._write = self.writer.write
-        self._closed = False  # the bag is finished (close())
         self.stop_after = values['stop_after_ticks']
         self._stop_at = self.stop_after or 2 ** 63  # 0 = record until stopped
         self.last_stamp = 0
@@ -184,7 +183,7 @@ class RecorderNode(Node):
         return channel
 
     def _on_loop(self, channel: int, data: bytes) -> None:
-        if self._closed:
+        if self.writer.finished:
             return  # closed: callbacks already queued in the executor still arrive
         try:
             sec, nsec = _stamp_from(data, 4)  # stamp_of(data), inlined: 8 calls per tick
@@ -252,7 +251,6 @@ class RecorderNode(Node):
 
     def close(self) -> None:
         """Finish the bag (idempotent)."""
-        self._closed = True
         if not self.writer.finished:
             if self.changes:
                 text = json.dumps(self.changes)
