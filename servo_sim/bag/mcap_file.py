@@ -4,13 +4,15 @@
 configured as :class:`servo_sim.bag.writer.BagWriter` needs it -- chunked, every index,
 statistics, summary offsets, CRCs of chunks and summary, no data-section CRC -- for the same
 sequence of calls (a test asserts byte equality).  The difference is the cost of a message:
-``add_message`` only queues it (one tuple appended, the chunk limits checked); the queue is
+``add_message`` only queues it (one tuple appended, the chunk limits checked;
+``add_messages`` does the same for a batch without a call per message); the queue is
 serialized in one loop when the chunk is written or a Schema/Channel record follows (one
 ``struct.pack`` and four list appends per message), about 1.4 us per message in all instead
-of the library's record objects and stream writes (about 6 us); a chunk's MessageIndex records are
-one ``struct.pack`` per channel (the library writes two stream calls per message), and one
-zstd compression context serves every chunk (``zstandard.compress`` makes a new one per call,
-~28 us).  Every other record is serialized by ``mcap.records``.
+of the library's record objects and stream writes (about 6 us).  A chunk's MessageIndex
+records are one ``struct.pack`` per channel (the library writes two stream calls per
+message), its Chunk record is packed here without copying the compressed records into a
+builder first, and one zstd compression context serves every chunk (``zstandard.compress``
+makes a new one per call, ~28 us).  Every other record is serialized by ``mcap.records``.
 
 Chunk policy: the open chunk is written, and the stream flushed to the OS, once it holds
 more than ``chunk_size`` bytes of records or ``chunk_messages`` messages.  Schema and
@@ -22,11 +24,11 @@ from __future__ import annotations
 
 import struct
 import zlib
-from typing import IO, Any, Dict, List, Mapping, Optional, Tuple
+from typing import IO, Any, Dict, Iterable, List, Mapping, Optional, Tuple
 
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header,
+from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Header,
                           Metadata, MetadataIndex, Schema, Statistics, SummaryOffset)
 
 from servo_sim.errors import BagError
@@ -44,6 +46,12 @@ _MESSAGE_FIELDS = _MESSAGE.size - 9
 _MESSAGE_SIZE = _MESSAGE.size
 _MESSAGE_OPCODE = int(Opcode.MESSAGE)
 _FOOTER_PREFIX = struct.Struct('<BQQQ')
+# opcode, record length, start time, end time, uncompressed size, uncompressed crc, length of
+# the compression name (then the name, the u64 length of the records and the records)
+_CHUNK_HEAD = struct.Struct('<BQQQQII')
+_CHUNK_FIELDS = _CHUNK_HEAD.size - 9 + 8
+_CHUNK_OPCODE = int(Opcode.CHUNK)
+_U64 = struct.Struct('<Q')
 _INDEX_STRUCTS: Dict[int, struct.Struct] = {}
 
 
@@ -83,6 +91,7 @@ class McapFileWriter:
         self._stream = stream
         self._compress = _compressor(compression)
         self._compression = compression
+        self._compression_name = compression.encode()
         self._chunk_size = chunk_size
         self._chunk_messages = chunk_messages or 2 ** 63
         self._pos = 0                      # bytes written to stream
@@ -166,6 +175,27 @@ class McapFileWriter:
         self._size += _MESSAGE_SIZE + len(data)
         if self._size > self._chunk_size or len(pending) >= self._room:
             self.flush()
+
+    def add_messages(self, messages: Iterable[Tuple[int, int, int, int, bytes]]) -> None:
+        """Append Message records ``(channel id, sequence, log time, publish time, data)``
+        (times [ns], u64) in order: the same bytes and chunk boundaries as one
+        :meth:`add_message` call per message, without a call per message."""
+        pending = self._pending
+        append, limit = pending.append, self._chunk_size
+        size, room = self._size, self._room
+        for message in messages:
+            append(message)
+            size += _MESSAGE_SIZE + len(message[4])
+            if size > limit or len(pending) >= room:
+                self._size = size
+                self.flush()
+                size, room = self._size, self._room
+        self._size = size
+
+    @property
+    def room(self) -> int:
+        """Messages the open chunk takes before it is written (by the message limit)."""
+        return self._room - len(self._pending)
 
     def _materialize(self) -> None:
         """Serialize the queued messages into the open chunk, index and count them."""
@@ -254,25 +284,31 @@ class McapFileWriter:
         self._chunk_count += 1
         data = b''.join(self._parts)
         packed = data if self._compress is None else self._compress(data)
-        chunk = Chunk(compression=self._compression, data=packed,
-                      message_start_time=self._chunk_start, message_end_time=self._chunk_end,
-                      uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data))
+        name = self._compression_name
         self._flush_records()
         chunk_start = self._pos
-        chunk.write(self._records)
-        index = ChunkIndex(message_start_time=chunk.message_start_time,
-                           message_end_time=chunk.message_end_time,
-                           chunk_start_offset=chunk_start, chunk_length=self._records.count,
+        # the Chunk record as mcap.records.Chunk writes it, without copying the data twice
+        self._write(_CHUNK_HEAD.pack(
+            _CHUNK_OPCODE, _CHUNK_FIELDS + len(name) + len(packed), self._chunk_start,
+            self._chunk_end, len(data), zlib.crc32(data), len(name)) + name
+            + _U64.pack(len(packed)))
+        self._write(packed)
+        index = ChunkIndex(message_start_time=self._chunk_start,
+                           message_end_time=self._chunk_end,
+                           chunk_start_offset=chunk_start, chunk_length=self._pos - chunk_start,
                            message_index_offsets={}, message_index_length=0,
                            compression=self._compression, compressed_size=len(packed),
                            uncompressed_size=len(data))
-        self._flush_records()
-        index_start = self._pos
-        for channel_id, records in self._index.items():
-            index.message_index_offsets[channel_id] = index_start + self._records.count
-            self._records.write(_message_index(channel_id, records))
-        index.message_index_length = self._records.count
-        self._flush_records()
+        offsets = index.message_index_offsets
+        indexes = []
+        position = index_start = self._pos
+        for channel_id, flat in self._index.items():
+            offsets[channel_id] = position
+            record = _message_index(channel_id, flat)
+            indexes.append(record)
+            position += len(record)
+        self._write(b''.join(indexes))
+        index.message_index_length = position - index_start
         self._chunk_indexes.append(index)
         self._parts = []
         self._size = self._built = 0

@@ -24,7 +24,7 @@ from importlib.metadata import PackageNotFoundError, version
 import os
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Dict, List, Mapping, Optional, Type, Union
+from typing import IO, Any, Dict, Iterable, List, Mapping, Optional, Tuple, Type, Union
 
 from servo_sim.bag.mcap_file import McapFileWriter
 from servo_sim.bag.metadata import (
@@ -103,6 +103,7 @@ class BagWriter:
         self._topics: Dict[int, TopicInfo] = {}
         self._sent: Dict[int, int] = {}  # channel id -> messages written (empty once finished)
         self._add_message = self._mcap.add_message
+        self._add_messages = self._mcap.add_messages
         self._info: Optional[Dict[str, Any]] = None
         try:
             self._mcap.start(profile='ros2', library=LIBRARY)
@@ -210,6 +211,40 @@ class BagWriter:
         except OSError as err:
             raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
 
+    def write_many(self, messages: Iterable[Tuple[int, bytes, int]]) -> None:
+        """Append serialized (CDR) messages ``(channel id, data, log time [ns])`` in order,
+        publish time = log time: what :meth:`write` does for each, in one call (a recorder
+        writes a batch of loop messages at a time).
+
+        A message with an unknown channel id or a log time outside [0, 2**64) raises
+        BagError naming it; the messages before it are written, none after it.
+        """
+        sent = self._sent
+        records: List[Tuple[int, int, int, int, bytes]] = []
+        append = records.append
+        bad = None
+        for channel_id, data, log_time in messages:
+            count = sent.get(channel_id)
+            if (count is None or log_time.__class__ is not int
+                    or not 0 <= log_time <= _U64_MAX):
+                bad = (channel_id, log_time, count is None)
+                break
+            count += 1
+            sent[channel_id] = count
+            append((channel_id, count & 0xFFFFFFFF, log_time, log_time, data))
+        try:
+            self._add_messages(records)
+        except OSError as err:
+            raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
+        if bad is not None:
+            channel_id, log_time, unknown = bad
+            if unknown:
+                self._check_open()
+                raise BagError(f'{self.mcap_path}: unknown channel id {channel_id!r} (call '
+                               f'add_topic first)')
+            raise BagError(f'{self.mcap_path}: log time {log_time!r} must be an int in '
+                           f'[0, 2**64) ns')
+
     def flush(self) -> None:
         """Close the open chunk (if it holds messages or topics added since the last one) and
         flush the file to the OS: a writer killed later keeps its topics too."""
@@ -247,6 +282,13 @@ class BagWriter:
     def message_count(self) -> int:
         """Number of messages written so far."""
         return self._mcap.message_count
+
+    @property
+    def chunk_room(self) -> int:
+        """Messages the open chunk takes before it is written and flushed (at most
+        ``chunk_messages``): what a caller may hold back without widening the SIGKILL
+        bound."""
+        return self._mcap.room
 
     @property
     def topics(self) -> List[TopicInfo]:

@@ -108,7 +108,9 @@ class RecorderNode(Node):
         self.writer = BagWriter(Path(output), compression=values['compression'],
                                 custom_data=info, metadata={'servo_sim': info},
                                 overwrite=True)
-        self._write = self.writer.write
+        # loop messages not yet written: _drain() runs when _drain_at are queued
+        self._queue: list[tuple[int, bytes]] = []
+        self._drain_at = 1
         self.stop_after = values['stop_after_ticks']
         self._stop_at = self.stop_after or 2 ** 63  # 0 = record until stopped
         self.last_stamp = 0
@@ -183,35 +185,77 @@ class RecorderNode(Node):
         return channel
 
     def _on_loop(self, channel: int, data: bytes) -> None:
-        if self.writer.finished:
-            return  # closed: callbacks already queued in the executor still arrive
-        try:
-            sec, nsec = _stamp_from(data, 4)  # stamp_of(data), inlined: 8 calls per tick
-            stamp = sec * 1_000_000_000 + nsec
-            self._write(channel, data, stamp)
-        except (StructError, BagError) as err:
-            self._reject(channel, err)
+        """Queue one loop message; the queue is written and counted in :meth:`_drain`."""
+        queue = self._queue
+        queue.append((channel, data))
+        if len(queue) >= self._drain_at:
+            self._drain()
+
+    def _drain(self) -> None:
+        """Write the queued loop messages (log time = stamp) and count their ticks.
+
+        The queue is drained before it outgrows the writer's open chunk (a SIGKILL still
+        loses at most that chunk) and, with ``stop_after_ticks``, at the first message that
+        could complete the run, so the bag closes on exactly that message.
+        """
+        queue = self._queue
+        if self.writer.finished:  # closed: callbacks already queued in the executor arrive
+            queue.clear()
+            self._drain_at = 1
             return
-        if stamp > self.last_stamp:
-            self.last_stamp = stamp
-        newest = self._newest
-        if stamp <= newest[channel]:
-            return  # a repeated or older tick (a second graph's copy): recorded, not counted
-        newest[channel] = stamp
-        counts = self._loop_counts
-        count = counts[channel] = counts[channel] + 1
-        if count >= self._stop_at and self.complete():
+        if not queue:
+            return
+        batch = []
+        keep = batch.append
+        unpack, newest, counts = _stamp_from, self._newest, self._loop_counts
+        last = self.last_stamp
+        for channel, data in queue:
+            try:
+                sec, nsec = unpack(data, 4)  # stamp_of(data), inlined
+            except StructError as err:
+                self._reject(channel, err)
+                continue
+            stamp = sec * 1_000_000_000 + nsec
+            if stamp < 0:
+                self._reject(channel, BagError(f'negative log time {stamp} ns'))
+                continue
+            keep((channel, data, stamp))
+            if stamp > last:
+                last = stamp
+            if stamp > newest[channel]:  # not a repeated or older tick (a second graph's)
+                newest[channel] = stamp
+                counts[channel] += 1
+        queue.clear()
+        self.last_stamp = last
+        try:
+            self.writer.write_many(batch)
+        except BagError as err:  # the disk: cannot write
+            self._reject(batch[0][0], err)
+        most = max(counts.values())
+        if most >= self._stop_at and self.complete():
             self.get_logger().info(f'recorded {self.stop_after} ticks on every loop topic')
             self.close()
             self.on_complete()
+            return
+        # no loop topic can reach stop_after_ticks in fewer messages than this
+        self._drain_at = max(1, min(self.writer.chunk_room, self._stop_at - most))
 
     def _on_stamped(self, channel: int, data: bytes) -> None:
+        self._write_other(channel, data, lambda: stamp_of(data))
+
+    def _write_other(self, channel: int, data: bytes, log_time: Callable[[], int]) -> bool:
+        """Write a message of a topic that is not a loop topic, after the queued loop
+        messages (the bag keeps the order of arrival); False if it was dropped."""
+        self._drain()
         if self.writer.finished:
-            return
+            return False
         try:
-            self.writer.write(channel, data, stamp_of(data))
+            self.writer.write(channel, data, log_time())
         except (StructError, BagError) as err:
             self._reject(channel, err)
+            return False
+        self._drain_at = 1  # it took room in the open chunk: recount at the next loop message
+        return True
 
     def _reject(self, channel: int, err: Exception) -> None:
         """A message without a usable stamp (truncated, negative time): log it, drop it."""
@@ -223,12 +267,8 @@ class RecorderNode(Node):
         """Record the event as it came; list its changed parameters for the bag's
         ``servo_sim.parameter_changes`` (an event rclpy cannot decode is recorded, logged
         and left out of that list)."""
-        if self.writer.finished:
-            return
-        try:
-            self.writer.write(channel, data, self.last_stamp)
-        except BagError as err:
-            self._reject(channel, err)
+        # logged at last_stamp: the newest tick received before the event
+        if not self._write_other(channel, data, lambda: self.last_stamp):
             return
         try:
             event = deserialize_message(data, ParameterEvent)
@@ -250,7 +290,9 @@ class RecorderNode(Node):
         return all(self._subs_by_channel[c].get_publisher_count() == 0 for c in short)
 
     def close(self) -> None:
-        """Finish the bag (idempotent)."""
+        """Write the queued messages and finish the bag (idempotent)."""
+        if not self.writer.finished:
+            self._drain()
         if not self.writer.finished:
             if self.changes:
                 text = json.dumps(self.changes)

@@ -43,12 +43,17 @@ def _calls(seed: int, messages: int):
     return calls
 
 
-def _ours(calls, *, compression, chunk_size, chunk_messages):
+def _ours(calls, *, compression, chunk_size, chunk_messages, batched=False):
+    """Our writer's file; ``batched``: runs of messages go to ``add_messages`` in batches of
+    1 to 150 (boundaries fall anywhere in a chunk, some chunks partly serialized)."""
     out = io.BytesIO()
     writer = McapFileWriter(out, chunk_size=chunk_size, chunk_messages=chunk_messages,
                             compression=compression)
     writer.start(profile='ros2', library='test')
-    _replay(writer, calls, lambda: None, lambda: None)
+    if batched:
+        _replay_batched(writer, calls)
+    else:
+        _replay(writer, calls, lambda: None, lambda: None)
     writer.finish()
     writer.finish()  # idempotent
     return out.getvalue()
@@ -100,6 +105,25 @@ def _replay(writer, calls, after_message, after_other):
             after_message()
 
 
+def _replay_batched(writer, calls):
+    rng = random.Random(1)
+    batch = []
+    for call in calls + [('end',)]:
+        if call[0] == 'message' and len(batch) < rng.choice((1, 2, 7, 37, 150)):
+            channel, log_time, data, publish_time, sequence = call[1:]
+            batch.append((channel, sequence, log_time, publish_time, data))
+            continue
+        writer.add_messages(iter(batch))  # any iterable
+        batch = []
+        if rng.random() < 0.3:
+            assert writer.message_end_time >= 0  # serializes the queue into the open chunk
+        if call[0] == 'message':
+            channel, log_time, data, publish_time, sequence = call[1:]
+            batch.append((channel, sequence, log_time, publish_time, data))
+        elif call[0] != 'end':
+            _replay(writer, [call], lambda: None, lambda: None)
+
+
 @pytest.mark.parametrize('compression', ['zstd', 'lz4', ''])
 @pytest.mark.parametrize('chunk_size, chunk_messages', [
     (64 * 1024, 100),     # BagWriter's defaults: the message count closes chunks
@@ -115,6 +139,9 @@ def test_bytes_equal_the_library_writer(compression, chunk_size, chunk_messages)
                       chunk_messages=chunk_messages)
     assert len(ours) == len(theirs)
     assert ours == theirs
+    batched = _ours(calls, compression=compression, chunk_size=chunk_size,
+                    chunk_messages=chunk_messages, batched=True)
+    assert batched == theirs
 
 
 @pytest.mark.parametrize('messages', [0, 1])
@@ -165,3 +192,23 @@ def test_counts_and_times_are_exact_while_messages_wait_in_the_open_chunk():
             assert writer.message_start_time == min(c[2] for c in calls[:n])
             assert writer.message_end_time == max(c[2] for c in calls[:n])
     writer.finish()
+
+
+def test_room_counts_the_messages_the_open_chunk_still_takes():
+    """``room``: what a caller may hold back without a kill losing more than one chunk."""
+    calls = [c for c in _calls(seed=9, messages=130) if c[0] == 'message']
+    out = io.BytesIO()
+    writer = McapFileWriter(out, chunk_size=1024 * 1024, chunk_messages=50, compression='')
+    writer.start()
+    for channel in (1, 2, 3):
+        writer.register_channel(f'/t{channel}', 'cdr', 0, {})
+    assert writer.room == 50
+    for n, (_, channel, log_time, data, publish_time, sequence) in enumerate(calls, 1):
+        writer.add_message(channel, log_time, data, publish_time, sequence)
+        assert writer.room == 50 - n % 50
+        if n == 20:
+            assert writer.message_start_time >= 0  # serializes the queue: room stays
+            assert writer.room == 30
+    written = len(out.getvalue())
+    writer.add_messages([])
+    assert writer.room == 20 and len(out.getvalue()) == written

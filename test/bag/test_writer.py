@@ -339,3 +339,53 @@ def test_sequence_numbers_count_each_topic_from_one(tmp_path):
     assert [s for t, s in got if t == '/other'] == [1, 2, 3, 4]
     with pytest.raises(BagError, match='already finished'):
         writer.write(clock, encode_clock(0), 0)
+
+
+def test_write_many_writes_what_write_writes(tmp_path):
+    """``write_many`` = one ``write`` per message: the same file, byte for byte (sequences,
+    chunk boundaries); ``chunk_room`` counts down to the next chunk."""
+    messages = [(k % 3, encode_clock(k * TS_NS), k * TS_NS) for k in range(257)]
+    files = []
+    for batched in (False, True):
+        path = tmp_path / str(batched) / 'bag'
+        with BagWriter(path, chunk_messages=50) as writer:
+            ids = [writer.add_topic(f'/t{n}', 'rosgraph_msgs/msg/Clock') for n in range(3)]
+            assert writer.chunk_room == 50
+            todo = [(ids[n], data, t) for n, data, t in messages]
+            if batched:
+                for start in range(0, len(todo), 31):
+                    writer.write_many(todo[start:start + 31])
+            else:
+                for channel, data, t in todo:
+                    writer.write(channel, data, t)
+            assert writer.chunk_room == 50 - 257 % 50
+        files.append(writer.mcap_path.read_bytes())
+    assert files[0] == files[1]
+    assert [s for _, s, _, _, _ in _messages(path)] == [k // 3 + 1 for k in range(257)]
+
+
+def _messages(path):
+    with open(next(path.glob('*.mcap')), 'rb') as stream:
+        return [(channel.topic, message.sequence, message.log_time, message.publish_time,
+                 message.data) for _, channel, message in make_reader(stream).iter_messages()]
+
+
+@pytest.mark.parametrize('bad, match', [
+    ((99, b'x', 5), 'unknown channel id 99'),
+    ((1, b'x', -1), r'log time -1 must be an int in \[0, 2\*\*64\)'),
+    ((1, b'x', 2 ** 64), r'log time 18446744073709551616 must be'),
+    ((1, b'x', 5.0), r'log time 5.0 must be'),
+])
+def test_write_many_stops_at_a_bad_message(tmp_path, bad, match):
+    """The messages before a bad one are written, none after it."""
+    with BagWriter(tmp_path / 'bag') as writer:
+        clock = writer.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+        assert clock == 1
+        good = [(clock, encode_clock(t), t) for t in (1, 2)]
+        with pytest.raises(BagError, match=match):
+            writer.write_many(good + [bad] + [(clock, encode_clock(3), 3)])
+        writer.write(clock, encode_clock(4), 4)
+    got = [(s, t) for _, s, t, _, _ in _messages(tmp_path / 'bag')]
+    assert got == [(1, 1), (2, 2), (3, 4)]
+    with pytest.raises(BagError, match='already finished'):
+        writer.write_many(good)

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from mcap.reader import make_reader
 import numpy as np
 import pytest
 import yaml
@@ -502,10 +503,69 @@ def test_a_parameter_event_rclpy_cannot_use_is_recorded_and_the_bag_closes(ros_e
                        {'stamp_ns': 0, 'node': '/someone', 'name': 'kp', 'value': 30.0}]
 
 
-def test_stop_after_counts_ticks_not_messages(ros_env, tmp_path):
+def test_queued_loop_messages_reach_the_file_in_time_and_before_events(ros_env, tmp_path):
+    """The recorder queues loop messages and writes them in batches: never more than the
+    open chunk's room stays unwritten (what a SIGKILL loses, < DEFAULT_CHUNK_MESSAGES, also
+    with other topics' messages in between), and a parameter event is logged at the newest
+    tick received before it, after those ticks (callbacks called directly; no DDS)."""
+    import rclpy
+    from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue, ParameterType
+    from rclpy.serialization import serialize_message
+
+    from servo_sim.core.cdr import encode_joint_state
+    from servo_sim.nodes.recorder import RecorderNode
+
+    out = tmp_path / 'bag'
+    rclpy.init(args=['--ros-args', '-p', f'output:={out}'])
+    node = None
+    event = serialize_message(ParameterEvent(node='/p_controller', changed_parameters=[
+        Parameter(name='kp', value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                  double_value=20.0))]))
+    try:
+        node = RecorderNode(on_complete=lambda: None)
+        by_topic = {sub.topic_name: c for c, sub in node._subs_by_channel.items()}
+        loop = [by_topic[t] for t in ('/joint_states', '/motor_state')]
+        sent = 0
+        for k in range(300):
+            for channel in loop:
+                node._on_loop(channel, encode_joint_state(stamp_ns=k * TS_NS,
+                                                          names=('joint1',), position=(0.1,)))
+                sent += 1
+            if k % 37 == 5:  # diagnostics between the ticks take room in the open chunk
+                node._on_stamped(by_topic['/diagnostics'], encode_joint_state(
+                    stamp_ns=k * TS_NS, names=('joint1',), position=()))
+                sent += 1
+            if k == 150:
+                node._on_parameter_event(by_topic['/parameter_events'], event)
+                sent += 1
+            assert 0 <= sent - _file_count(out) < DEFAULT_CHUNK_MESSAGES
+        node.close()
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    with BagReader(out) as reader:
+        assert reader.message_count == sent
+        changes = json.loads(reader.custom_data['servo_sim.parameter_changes'])
+    with open(next(out.glob('*.mcap')), 'rb') as stream:  # file order: the mcap library
+        order = [(channel.topic, message.log_time) for _, channel, message
+                 in make_reader(stream).iter_messages(log_time_order=False)]
+    assert changes[0]['stamp_ns'] == 150 * TS_NS
+    at = order.index(('/parameter_events', 150 * TS_NS))
+    assert order[at - 2:at] == [('/joint_states', 150 * TS_NS), ('/motor_state', 150 * TS_NS)]
+    assert order[at + 1] == ('/joint_states', 151 * TS_NS)
+
+
+@pytest.mark.parametrize('ticks, closes_at', [
+    ((0, 0, 1, 0, 1, 2, 2), 6),     # copies of ticks (a second graph's) in between
+    ((0, 1, 2, 3, 4), 3),           # the messages after the third tick are not recorded
+    ((0, 1, 1, 1, 2, 3), 5),
+])
+def test_stop_after_counts_ticks_not_messages(ros_env, tmp_path, ticks, closes_at):
     """``stop_after_ticks``: a repeated or older stamp (a second graph's copy) is recorded
-    but does not count, so the bag closes at the N-th distinct tick, not the N-th message
-    (callbacks called directly; no DDS publisher, so only this topic counts)."""
+    but does not count, so the bag closes at the N-th distinct tick, not the N-th message,
+    and holds nothing after it (callbacks called directly; no DDS publisher, so only this
+    topic counts)."""
     import rclpy
 
     from servo_sim.core.cdr import encode_joint_state
@@ -519,7 +579,6 @@ def test_stop_after_counts_ticks_not_messages(ros_env, tmp_path):
         node = RecorderNode(on_complete=lambda: closed_after.append(sent))
         channel = next(c for c, sub in node._subs_by_channel.items()
                        if sub.topic_name == '/joint_states')
-        ticks = (0, 0, 1, 0, 1, 2, 2)
         for sent, k in enumerate(ticks, start=1):
             node._on_loop(channel, encode_joint_state(stamp_ns=k * TS_NS, names=('joint1',),
                                                       position=(0.1 * k,)))
@@ -527,10 +586,10 @@ def test_stop_after_counts_ticks_not_messages(ros_env, tmp_path):
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    assert closed_after == [6]                                # at tick 2, the 6th message
+    assert closed_after == [closes_at]                        # at the third distinct tick
     with BagReader(out) as reader:
         got = [m.log_time_ns // TS_NS for m in reader.messages() if m.topic == '/joint_states']
-    assert got == sorted(ticks[:6])                           # the copies are in the bag
+    assert got == sorted(ticks[:closes_at])                   # the copies are in the bag
 
 
 def _spin_until(executor: Any, node: Any, condition: Callable[[], bool], what: str,
