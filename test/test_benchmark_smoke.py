@@ -87,6 +87,7 @@ def test_benchmark_quick_prints_every_section(tmp_path: Path) -> None:
     assert _finite(realtime['sleep_loop']['period_p99_us'])
     assert realtime['rcl_timer']['expected'] > 0
     assert data['recorder']['bagwriter_msgs_per_s'] > 0
+    assert data['recorder']['bagwriter_batched_msgs_per_s'] > 0
     for key in ('decode_us', 'decode_generic_us', 'decode_generic_finite_us', 'encode_layout_us',
                 'encode_generic_us', 'rclpy_serialize_us'):
         assert _finite(data['recorder'][key]) and data['recorder'][key] > 0, key

@@ -818,8 +818,11 @@ def _loop_messages(trace: engine.Trace, ticks: int) -> list[tuple[int, bytes, in
     return out
 
 
-def bagwriter_rate(messages: list[tuple[int, bytes, int]], compression: str = 'zstd') -> float:
-    """Messages per second BagWriter.write sustains (bag creation excluded, finish included)."""
+def bagwriter_rate(messages: list[tuple[int, bytes, int]], compression: str = 'zstd', *,
+                   batched: bool = False) -> float:
+    """Messages per second BagWriter.write sustains (bag creation excluded, finish included);
+    ``batched``: BagWriter.write_many, each call what the open chunk still takes (the
+    recorder's path)."""
     from servo_sim.bag.writer import BagWriter
     from servo_sim.nodes.recorder import LOOP_TOPICS
     workdir = Path(tempfile.mkdtemp(prefix='servo_bench_bag_'))
@@ -828,10 +831,19 @@ def bagwriter_rate(messages: list[tuple[int, bytes, int]], compression: str = 'z
         channels = [writer.add_topic(f'/bench{name}' if name.startswith('/')
                                      else f'/bench/{name}', type_name)
                     for name, _, type_name in LOOP_TOPICS]
+        if batched:
+            messages = [(channels[index], data, stamp) for index, data, stamp in messages]
         write = writer.write
         start = time.perf_counter()
-        for index, data, stamp in messages:
-            write(channels[index], data, stamp)
+        if batched:
+            done = 0
+            while done < len(messages):
+                room = writer.chunk_room
+                writer.write_many(messages[done:done + room])
+                done += room
+        else:
+            for index, data, stamp in messages:
+                write(channels[index], data, stamp)
         writer.finish()
         return len(messages) / (time.perf_counter() - start)
     finally:
@@ -890,6 +902,11 @@ def bench_recorder(report: Report, settings: Settings, trace: engine.Trace,
     report.note(f'{len(messages)} messages ({settings.recorder_ticks} ticks x '
                 f'{topics} topics), best of {settings.repeat}; per message '
                 f'{1e6 / best:.1f} us')
+    batched = _best([bagwriter_rate(messages, batched=True) for _ in range(settings.repeat)])
+    out.update(bagwriter_batched_msgs_per_s=batched)
+    report.row("BagWriter.write_many (the recorder's path)", f'{_num(batched)} msg/s',
+               f'BagWriter.write {_num(best)} msg/s', f'{_num(batched / best)} x',
+               f'batches of what the open chunk takes; {1e6 / batched:.1f} us per message')
     library = _best([library_writer_rate(messages) for _ in range(settings.repeat)])
     out.update(library_writer_msgs_per_s=library)
     report.row('MCAP writing: McapFileWriter (in BagWriter)', f'{_num(best)} msg/s',
