@@ -12,7 +12,8 @@ import json
 import signal
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -428,34 +429,46 @@ def test_parameter_changes_are_recorded_with_their_tick(ros_env, tmp_path):
     assert value.double_value == 20.0
 
 
-def test_message_without_a_usable_stamp_is_dropped_and_recording_goes_on(ros_env, tmp_path):
-    """Truncated or negative-time loop messages are logged and dropped (the callbacks are
-    called directly; no DDS needed); the good ones around them are in the bag."""
+@contextmanager
+def _direct_recorder(out: Path, *params: str,
+                     on_complete: Callable[[], None] = lambda: None) -> Iterator[Any]:
+    """A RecorderNode writing to ``out`` in this process, whose callbacks the test calls
+    directly (no DDS traffic needed); ``params``: more ``NAME:=VALUE`` overrides."""
     import rclpy
 
-    from servo_sim.core.cdr import encode_joint_state
     from servo_sim.nodes.recorder import RecorderNode
-
-    out = tmp_path / 'bag'
-    rclpy.init(args=['--ros-args', '-p', f'output:={out}'])
+    overrides = [arg for param in params for arg in ('-p', param)]
+    rclpy.init(args=['--ros-args', '-p', f'output:={out}', *overrides])
     node = None
     try:
-        node = RecorderNode(on_complete=lambda: None)
-        channel = next(c for c, sub in node._subs_by_channel.items()
-                       if sub.topic_name == '/joint_states')
-        good = [encode_joint_state(stamp_ns=k * TS_NS, names=('joint1',), position=(0.1 * k,))
-                for k in range(3)]
-        negative = encode_joint_state(stamp_ns=-5 * TS_NS, names=('joint1',), position=(1.0,))
-        for data in (good[0], b'\x00\x01\x00', good[1], negative, good[2]):
-            node._on_loop(channel, data)
-        diag = next(c for c, sub in node._subs_by_channel.items()
-                    if sub.topic_name == '/diagnostics')
-        node._on_stamped(diag, b'\x00\x01')
-        node.close()
+        node = RecorderNode(on_complete=on_complete)
+        yield node
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _channel(node: Any, topic: str) -> int:
+    """The recorder's channel id of ``topic``."""
+    return next(c for c, sub in node._subs_by_channel.items() if sub.topic_name == topic)
+
+
+def test_message_without_a_usable_stamp_is_dropped_and_recording_goes_on(ros_env, tmp_path):
+    """Truncated or negative-time loop messages are logged and dropped (the callbacks are
+    called directly; no DDS needed); the good ones around them are in the bag."""
+    from servo_sim.core.cdr import encode_joint_state
+
+    out = tmp_path / 'bag'
+    good = [encode_joint_state(stamp_ns=k * TS_NS, names=('joint1',), position=(0.1 * k,))
+            for k in range(3)]
+    negative = encode_joint_state(stamp_ns=-5 * TS_NS, names=('joint1',), position=(1.0,))
+    with _direct_recorder(out) as node:
+        channel = _channel(node, '/joint_states')
+        for data in (good[0], b'\x00\x01\x00', good[1], negative, good[2]):
+            node._on_loop(channel, data)
+        node._on_stamped(_channel(node, '/diagnostics'), b'\x00\x01')
+        node.close()
     with BagReader(out) as reader:
         got = [(m.log_time_ns, m.data) for m in reader.messages() if m.topic == '/joint_states']
         assert reader.topics['/diagnostics'].message_count == 0
@@ -468,11 +481,8 @@ def test_a_parameter_event_rclpy_cannot_use_is_recorded_and_the_bag_closes(ros_e
     CDR, or holds a value type rclpy does not know, is recorded and left out of
     ``servo_sim.parameter_changes``; a byte-array value is listed as ints (it is not JSON as
     rclpy gives it), and the bag still closes (callbacks called directly; no DDS needed)."""
-    import rclpy
     from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterType, ParameterValue
     from rclpy.serialization import serialize_message
-
-    from servo_sim.nodes.recorder import RecorderNode
 
     def event(name: str, value: ParameterValue) -> bytes:
         return serialize_message(ParameterEvent(
@@ -482,19 +492,11 @@ def test_a_parameter_event_rclpy_cannot_use_is_recorded_and_the_bag_closes(ros_e
                                          byte_array_value=[b'\x01', b'\xff'])),
             event('kp', ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=30.0))]
     out = tmp_path / 'bag'
-    rclpy.init(args=['--ros-args', '-p', f'output:={out}'])
-    node = None
-    try:
-        node = RecorderNode(on_complete=lambda: None)
-        channel = next(c for c, sub in node._subs_by_channel.items()
-                       if sub.topic_name == '/parameter_events')
+    with _direct_recorder(out) as node:
+        channel = _channel(node, '/parameter_events')
         for data in sent:
             node._on_parameter_event(channel, data)
         node.close()
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
     with BagReader(out) as reader:
         recorded = [m.data for m in reader.messages() if m.topic == '/parameter_events']
         changes = json.loads(reader.custom_data['servo_sim.parameter_changes'])
@@ -508,21 +510,16 @@ def test_queued_loop_messages_reach_the_file_in_time_and_before_events(ros_env, 
     open chunk's room stays unwritten (what a SIGKILL loses, < DEFAULT_CHUNK_MESSAGES, also
     with other topics' messages in between), and a parameter event is logged at the newest
     tick received before it, after those ticks (callbacks called directly; no DDS)."""
-    import rclpy
     from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue, ParameterType
     from rclpy.serialization import serialize_message
 
     from servo_sim.core.cdr import encode_joint_state
-    from servo_sim.nodes.recorder import RecorderNode
 
     out = tmp_path / 'bag'
-    rclpy.init(args=['--ros-args', '-p', f'output:={out}'])
-    node = None
     event = serialize_message(ParameterEvent(node='/p_controller', changed_parameters=[
         Parameter(name='kp', value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
                                                   double_value=20.0))]))
-    try:
-        node = RecorderNode(on_complete=lambda: None)
+    with _direct_recorder(out) as node:
         by_topic = {sub.topic_name: c for c, sub in node._subs_by_channel.items()}
         loop = [by_topic[t] for t in ('/joint_states', '/motor_state')]
         sent = 0
@@ -540,10 +537,6 @@ def test_queued_loop_messages_reach_the_file_in_time_and_before_events(ros_env, 
                 sent += 1
             assert 0 <= sent - _file_count(out) < DEFAULT_CHUNK_MESSAGES
         node.close()
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
     with BagReader(out) as reader:
         assert reader.message_count == sent
         changes = json.loads(reader.custom_data['servo_sim.parameter_changes'])
@@ -566,26 +559,16 @@ def test_stop_after_counts_ticks_not_messages(ros_env, tmp_path, ticks, closes_a
     but does not count, so the bag closes at the N-th distinct tick, not the N-th message,
     and holds nothing after it (callbacks called directly; no DDS publisher, so only this
     topic counts)."""
-    import rclpy
-
     from servo_sim.core.cdr import encode_joint_state
-    from servo_sim.nodes.recorder import RecorderNode
 
     out = tmp_path / 'bag'
-    rclpy.init(args=['--ros-args', '-p', f'output:={out}', '-p', 'stop_after_ticks:=3'])
-    node = None
     closed_after: list[int] = []
-    try:
-        node = RecorderNode(on_complete=lambda: closed_after.append(sent))
-        channel = next(c for c, sub in node._subs_by_channel.items()
-                       if sub.topic_name == '/joint_states')
+    with _direct_recorder(out, 'stop_after_ticks:=3',
+                          on_complete=lambda: closed_after.append(sent)) as node:
+        channel = _channel(node, '/joint_states')
         for sent, k in enumerate(ticks, start=1):
             node._on_loop(channel, encode_joint_state(stamp_ns=k * TS_NS, names=('joint1',),
                                                       position=(0.1 * k,)))
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
     assert closed_after == [closes_at]                        # at the third distinct tick
     with BagReader(out) as reader:
         got = [m.log_time_ns // TS_NS for m in reader.messages() if m.topic == '/joint_states']
