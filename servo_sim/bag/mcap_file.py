@@ -103,7 +103,6 @@ class McapFileWriter:
         self._size = 0                     # bytes of the open chunk, pending messages included
         self._built = 0                    # bytes of _parts
         self._num = 0                      # messages in _parts
-        self._room = self._chunk_messages  # messages the open chunk takes before it is written
         self._chunk_start = 0
         self._chunk_end = 0
         self._index: Dict[int, List[int]] = {}  # channel -> [log time, offset, ...]
@@ -170,32 +169,30 @@ class McapFileWriter:
         The record is serialized when the chunk is written (or a Schema/Channel record
         follows it): here the message is only queued and counted against the chunk limits.
         """
-        pending = self._pending
-        pending.append((channel_id, sequence, log_time, publish_time, data))
-        self._size += _MESSAGE_SIZE + len(data)
-        if self._size > self._chunk_size or len(pending) >= self._room:
-            self.flush()
+        self.add_messages(((channel_id, sequence, log_time, publish_time, data),))
 
     def add_messages(self, messages: Iterable[Tuple[int, int, int, int, bytes]]) -> None:
         """Append Message records ``(channel id, sequence, log time, publish time, data)``
-        (times [ns], u64) in order: the same bytes and chunk boundaries as one
-        :meth:`add_message` call per message, without a call per message."""
+        (times [ns], u64) in order, without a call per message: the same bytes and chunk
+        boundaries however the messages are batched (:meth:`add_message` is a batch of
+        one)."""
         pending = self._pending
         append, limit = pending.append, self._chunk_size
-        size, room = self._size, self._room
+        size, room = self._size, self.room
         for message in messages:
             append(message)
             size += _MESSAGE_SIZE + len(message[4])
-            if size > limit or len(pending) >= room:
+            room -= 1
+            if size > limit or room <= 0:
                 self._size = size
                 self.flush()
-                size, room = self._size, self._room
+                size, room = self._size, self.room
         self._size = size
 
     @property
     def room(self) -> int:
         """Messages the open chunk takes before it is written (by the message limit)."""
-        return self._room - len(self._pending)
+        return self._chunk_messages - self._num - len(self._pending)
 
     def _materialize(self) -> None:
         """Serialize the queued messages into the open chunk, index and count them."""
@@ -232,7 +229,6 @@ class McapFileWriter:
         self._chunk_start, self._chunk_end = start, end
         n = len(pending)
         self._num += n
-        self._room -= n
         self._message_count += n
         self._built = offset
         pending.clear()
@@ -313,7 +309,6 @@ class McapFileWriter:
         self._parts = []
         self._size = self._built = 0
         self._num = 0
-        self._room = self._chunk_messages
         self._chunk_start = self._chunk_end = 0
         self._index = {}
 

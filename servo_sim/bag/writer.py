@@ -102,7 +102,6 @@ class BagWriter:
         self._topic_ids: Dict[str, int] = {}
         self._topics: Dict[int, TopicInfo] = {}
         self._sent: Dict[int, int] = {}  # channel id -> messages written (empty once finished)
-        self._add_message = self._mcap.add_message
         self._add_messages = self._mcap.add_messages
         self._info: Optional[Dict[str, Any]] = None
         try:
@@ -190,60 +189,45 @@ class BagWriter:
         ``publish_time_ns`` defaults to it.
         """
         channel_id = topic if topic.__class__ is int else self._topic_ids.get(topic)
-        count = self._sent.get(channel_id)
-        if count is None:  # not registered, or finished (finish() empties _sent)
+        if channel_id not in self._sent:  # not registered, or finished (finish() empties it)
             self._check_open()
             raise BagError(f'{self.mcap_path}: unknown topic {topic!r} (call add_topic first)')
-        if log_time_ns.__class__ is not int or not 0 <= log_time_ns <= _U64_MAX:
-            raise BagError(f'{self.mcap_path}: log time {log_time_ns!r} must be an int in '
-                           f'[0, 2**64) ns')
-        if publish_time_ns is None:
-            publish_time_ns = log_time_ns
-        elif publish_time_ns.__class__ is not int or not 0 <= publish_time_ns <= _U64_MAX:
-            raise BagError(f'{self.mcap_path}: publish time {publish_time_ns!r} must be an int '
-                           f'in [0, 2**64) ns')
-        # sequence = the message's 1-based number on its topic (u32, wrapping)
-        count += 1
-        self._sent[channel_id] = count
-        try:
-            self._add_message(channel_id, log_time_ns, data, publish_time_ns,
-                              count & 0xFFFFFFFF)
-        except OSError as err:
-            raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
+        self.write_many(((channel_id, data, log_time_ns,
+                          log_time_ns if publish_time_ns is None else publish_time_ns),))
 
-    def write_many(self, messages: Iterable[Tuple[int, bytes, int]]) -> None:
-        """Append serialized (CDR) messages ``(channel id, data, log time [ns])`` in order,
-        publish time = log time: what :meth:`write` does for each, in one call (a recorder
-        writes a batch of loop messages at a time).
+    def write_many(self, messages: Iterable[Tuple[int, bytes, int, int]]) -> None:
+        """Append serialized (CDR) messages ``(channel id, data, log time [ns], publish time
+        [ns])`` in order: :meth:`write` for each, in one call (a recorder writes a batch of
+        loop messages at a time).  The MCAP sequence of a message is its 1-based number on
+        its topic (u32, wrapping).
 
-        A message with an unknown channel id or a log time outside [0, 2**64) raises
-        BagError naming it; the messages before it are written, none after it.
+        A message with an unknown channel id or a time outside [0, 2**64) raises BagError
+        naming it; the messages before it are written, none after it.
         """
         sent = self._sent
         records: List[Tuple[int, int, int, int, bytes]] = []
         append = records.append
-        bad = None
-        for channel_id, data, log_time in messages:
+        bad = ''
+        for channel_id, data, log_time, publish_time in messages:
             count = sent.get(channel_id)
-            if (count is None or log_time.__class__ is not int
-                    or not 0 <= log_time <= _U64_MAX):
-                bad = (channel_id, log_time, count is None)
+            if count is None:
+                self._check_open()
+                bad = f'unknown channel id {channel_id!r} (call add_topic first)'
+            elif log_time.__class__ is not int or not 0 <= log_time <= _U64_MAX:
+                bad = f'log time {log_time!r} must be an int in [0, 2**64) ns'
+            elif publish_time.__class__ is not int or not 0 <= publish_time <= _U64_MAX:
+                bad = f'publish time {publish_time!r} must be an int in [0, 2**64) ns'
+            if bad:
                 break
             count += 1
             sent[channel_id] = count
-            append((channel_id, count & 0xFFFFFFFF, log_time, log_time, data))
+            append((channel_id, count & 0xFFFFFFFF, log_time, publish_time, data))
         try:
             self._add_messages(records)
         except OSError as err:
             raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
-        if bad is not None:
-            channel_id, log_time, unknown = bad
-            if unknown:
-                self._check_open()
-                raise BagError(f'{self.mcap_path}: unknown channel id {channel_id!r} (call '
-                               f'add_topic first)')
-            raise BagError(f'{self.mcap_path}: log time {log_time!r} must be an int in '
-                           f'[0, 2**64) ns')
+        if bad:
+            raise BagError(f'{self.mcap_path}: {bad}')
 
     def flush(self) -> None:
         """Close the open chunk (if it holds messages or topics added since the last one) and

@@ -832,7 +832,8 @@ def bagwriter_rate(messages: list[tuple[int, bytes, int]], compression: str = 'z
                                      else f'/bench/{name}', type_name)
                     for name, _, type_name in LOOP_TOPICS]
         if batched:
-            messages = [(channels[index], data, stamp) for index, data, stamp in messages]
+            messages = [(channels[index], data, stamp, stamp)
+                        for index, data, stamp in messages]
         write = writer.write
         start = time.perf_counter()
         if batched:

@@ -219,7 +219,7 @@ class RecorderNode(Node):
             if stamp < 0:
                 self._reject(channel, BagError(f'negative log time {stamp} ns'))
                 continue
-            keep((channel, data, stamp))
+            keep((channel, data, stamp, stamp))
             if stamp > last:
                 last = stamp
             if stamp > newest[channel]:  # not a repeated or older tick (a second graph's)

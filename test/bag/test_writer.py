@@ -351,12 +351,12 @@ def test_write_many_writes_what_write_writes(tmp_path):
         with BagWriter(path, chunk_messages=50) as writer:
             ids = [writer.add_topic(f'/t{n}', 'rosgraph_msgs/msg/Clock') for n in range(3)]
             assert writer.chunk_room == 50
-            todo = [(ids[n], data, t) for n, data, t in messages]
+            todo = [(ids[n], data, t, t) for n, data, t in messages]
             if batched:
                 for start in range(0, len(todo), 31):
                     writer.write_many(todo[start:start + 31])
             else:
-                for channel, data, t in todo:
+                for channel, data, t, _ in todo:
                     writer.write(channel, data, t)
             assert writer.chunk_room == 50 - 257 % 50
         files.append(writer.mcap_path.read_bytes())
@@ -371,19 +371,20 @@ def _messages(path):
 
 
 @pytest.mark.parametrize('bad, match', [
-    ((99, b'x', 5), 'unknown channel id 99'),
-    ((1, b'x', -1), r'log time -1 must be an int in \[0, 2\*\*64\)'),
-    ((1, b'x', 2 ** 64), r'log time 18446744073709551616 must be'),
-    ((1, b'x', 5.0), r'log time 5.0 must be'),
+    ((99, b'x', 5, 5), 'unknown channel id 99'),
+    ((1, b'x', -1, 5), r'log time -1 must be an int in \[0, 2\*\*64\)'),
+    ((1, b'x', 2 ** 64, 5), r'log time 18446744073709551616 must be'),
+    ((1, b'x', 5.0, 5), r'log time 5.0 must be'),
+    ((1, b'x', 5, -1), r'publish time -1 must be an int in \[0, 2\*\*64\)'),
 ])
 def test_write_many_stops_at_a_bad_message(tmp_path, bad, match):
     """The messages before a bad one are written, none after it."""
     with BagWriter(tmp_path / 'bag') as writer:
         clock = writer.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
         assert clock == 1
-        good = [(clock, encode_clock(t), t) for t in (1, 2)]
+        good = [(clock, encode_clock(t), t, t) for t in (1, 2)]
         with pytest.raises(BagError, match=match):
-            writer.write_many(good + [bad] + [(clock, encode_clock(3), 3)])
+            writer.write_many(good + [bad] + [(clock, encode_clock(3), 3, 3)])
         writer.write(clock, encode_clock(4), 4)
     got = [(s, t) for _, s, t, _, _ in _messages(tmp_path / 'bag')]
     assert got == [(1, 1), (2, 2), (3, 4)]
