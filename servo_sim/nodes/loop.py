@@ -27,7 +27,6 @@ class TickInputs:
 
     def __init__(self, names: Sequence[str], *, lockstep: bool, trigger: str) -> None:
         self.names = tuple(names)
-        self._count = len(self.names)
         self.lockstep = lockstep
         self.trigger = trigger
         self._by_stamp: dict[int, dict[str, Any]] = {}
@@ -45,7 +44,7 @@ class TickInputs:
         """
         if not self.lockstep:
             self._latest[name] = value
-            if name != self.trigger or len(self._latest) < self._count:
+            if name != self.trigger or len(self._latest) < len(self.names):
                 return None
             return tuple(map(self._latest.__getitem__, self.names))
         if stamp_ns <= self.done_ns:
@@ -54,13 +53,13 @@ class TickInputs:
             self._by_stamp.clear()
             self.done_ns = -1
             self.restarted = True
-        if self._count == 1:
+        if len(self.names) == 1:
             self.done_ns = stamp_ns
             return (value,)
         by_stamp = self._by_stamp
         slot = by_stamp.setdefault(stamp_ns, {})
         slot[name] = value
-        if len(slot) < self._count:
+        if len(slot) < len(self.names):
             return None
         del by_stamp[stamp_ns]
         if by_stamp:  # incomplete older ticks (lockstep has one in flight): never complete
@@ -103,7 +102,6 @@ class BlockNode(Node):
                 partial(self._on_message, topic, joint_state_decoder(finite=True)),
                 LOOP_QOS, raw=True)
             for topic in self.inputs]
-        self._pending_changes = self.params.pending
 
     def _set(self, name: str, value: Any) -> None:
         self.block.set(name, value)
@@ -125,7 +123,7 @@ class BlockNode(Node):
                 return
             if self.ticks.restarted:
                 self._restart()
-            if self._pending_changes:
+            if self.params.pending:
                 self.params.apply_pending()
             out = self.compute(msg.stamp_ns, *ready)
         except (MessageError, IndexError) as err:

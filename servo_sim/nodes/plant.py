@@ -60,7 +60,6 @@ class PlantNode(Node):
         self._state = joint_state_encoder(names=self.names, position=1, velocity=1)
         self._motor = joint_state_encoder(names=self.names, position=1, velocity=1, effort=1)
         self._decode_command = joint_state_decoder()
-        self._pending_changes = self.params.pending  # accepted, not yet applied
         self.k = 0
         self.started = False
         self._start_requested = False
@@ -214,7 +213,7 @@ class PlantNode(Node):
         if self.stalled:
             self.stalled = False
             self.get_logger().info(f'resumed at tick {self.k}')
-        if self._pending_changes:
+        if self.params.pending:  # accepted, not yet applied
             self.params.apply_pending()
         if self._past_end():
             return  # a shorter duration, set at run time: no tick past it
