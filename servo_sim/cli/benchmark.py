@@ -12,7 +12,8 @@ Sections (README.md, "What each figure means", explains every figure):
    wall-clock second of the loop phase next to the floor ring (same hops, no model work).
 3. real-time mode at 1 kHz: deadline misses, period and loop latency from the plant's
    diagnostics next to a plain Python deadline-sleep loop and an rcl wall timer.
-4. recorder: BagWriter.write messages per second next to the graph's message rate.
+4. recorder: BagWriter.write_many (the recorder's path) messages per second next to the
+   graph's message rate.
 
 Every ROS graph runs in a domain (ROS_DOMAIN_ID) and namespace of its own with discovery on
 localhost only; child processes die with the benchmark.  Speed goals are printed, never
@@ -884,34 +885,37 @@ def library_writer_rate(messages: list[tuple[int, bytes, int]]) -> float:
 
 def bench_recorder(report: Report, settings: Settings, trace: engine.Trace,
                    rates: Mapping[str, float]) -> None:
-    """Section 4: BagWriter.write messages/s vs the graph's own message rate."""
+    """Section 4: the recorder's write path (BagWriter.write_many) in messages/s vs the
+    graph's own message rate; BagWriter.write and the mcap library beside it."""
     from servo_sim.nodes.recorder import LOOP_TOPICS
     topics = len(LOOP_TOPICS)
-    out = report.section('recorder', '4. Recorder: BagWriter.write (in-process, JointState/'
+    out = report.section('recorder', '4. Recorder: BagWriter (in-process, JointState/'
                          'Clock from a simulated run, zstd)')
     messages = _loop_messages(trace, settings.recorder_ticks)
-    samples = [bagwriter_rate(messages) for _ in range(settings.repeat)]
-    best = _best(samples)
-    out.update(bagwriter_msgs_per_s=best, samples=samples, messages=len(messages))
+    samples = [bagwriter_rate(messages, batched=True) for _ in range(settings.repeat)]
+    batched = _best(samples)
+    best = _best([bagwriter_rate(messages) for _ in range(settings.repeat)])
+    out.update(bagwriter_batched_msgs_per_s=batched, bagwriter_msgs_per_s=best,
+               samples=samples, messages=len(messages))
     for key, label in (('processes', 'separate processes'),
                        ('single_process', '--single-process')):
         graph = rates.get(key, float('nan')) * topics
         out[f'graph_{key}_msgs_per_s'] = graph
-        report.row(f'BagWriter.write vs graph ({label})', f'{_num(best)} msg/s',
-                   f'graph {_num(graph)} msg/s', f'{_num(best / graph)} x',
+        report.row(f'BagWriter.write_many vs graph ({label})', f'{_num(batched)} msg/s',
+                   f'graph {_num(graph)} msg/s', f'{_num(batched / graph)} x',
                    f'headroom; graph = ticks/s x {topics} loop topics')
     report.note(f'{len(messages)} messages ({settings.recorder_ticks} ticks x '
                 f'{topics} topics), best of {settings.repeat}; per message '
-                f'{1e6 / best:.1f} us')
-    batched = _best([bagwriter_rate(messages, batched=True) for _ in range(settings.repeat)])
-    out.update(bagwriter_batched_msgs_per_s=batched)
-    report.row("BagWriter.write_many (the recorder's path)", f'{_num(batched)} msg/s',
-               f'BagWriter.write {_num(best)} msg/s', f'{_num(batched / best)} x',
-               f'batches of what the open chunk takes; {1e6 / batched:.1f} us per message')
+                f'{1e6 / batched:.1f} us in batches of what the open chunk takes (the '
+                f"recorder's path)")
+    report.row('BagWriter.write (one call per message)', f'{_num(best)} msg/s',
+               f'write_many {_num(batched)} msg/s', f'{_num(best / batched)} x',
+               f'{1e6 / best:.1f} us per message')
     library = _best([library_writer_rate(messages) for _ in range(settings.repeat)])
     out.update(library_writer_msgs_per_s=library)
-    report.row('MCAP writing: McapFileWriter (in BagWriter)', f'{_num(best)} msg/s',
-               f'mcap library Writer {_num(library)} msg/s', f'{_num(best / library)} x',
+    report.row('MCAP writing: McapFileWriter (in BagWriter.write_many)',
+               f'{_num(batched)} msg/s', f'mcap library Writer {_num(library)} msg/s',
+               f'{_num(batched / library)} x',
                'same bytes (test/bag/test_mcap_file.py), both to a file, fsync at the end')
     stream, generic_decode, checked, theirs = codec_decode_us(messages)
     out.update(decode_us=stream, decode_generic_us=generic_decode,

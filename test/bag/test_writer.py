@@ -342,8 +342,9 @@ def test_sequence_numbers_count_each_topic_from_one(tmp_path):
 
 
 def test_write_many_writes_what_write_writes(tmp_path):
-    """``write_many`` = one ``write`` per message: the same file, byte for byte (sequences,
-    chunk boundaries); ``chunk_room`` counts down to the next chunk."""
+    """``write_many`` in batches of 31 = one ``write`` (a batch of one) per message: the
+    same file, byte for byte (sequences, chunk boundaries across batches); ``chunk_room``
+    counts down to the next chunk."""
     messages = [(k % 3, encode_clock(k * TS_NS), k * TS_NS) for k in range(257)]
     files = []
     for batched in (False, True):
