@@ -140,8 +140,14 @@ def _first_line(err: Exception, spec: Param, node: str) -> str:
     wrong_type = _WRONG_TYPE.search(str(err))
     if wrong_type:  # InvalidParameterTypeException: "... to '1' of type 'INTEGER', ..."
         value, kind = wrong_type['value'], wrong_type['type'].lower()
-        hint = (f' (write {value}.0: ROS reads {value} as an integer)'
-                if kind == 'integer' and spec.type is float else '')
+        hint = ''
+        if kind == 'integer' and spec.type is float:
+            # suggest the double only where it would be accepted (rate_hz:=0 is out of range)
+            try:
+                spec.validate(float(value))
+                hint = f' (write {value}.0: ROS reads {value} as an integer)'
+            except (ParameterError, ValueError):
+                hint = f' (and a double: ROS reads {value} as an integer)'
         return (f'parameter {where!r}: {value} ({kind}) is not allowed; expected '
                 f'{spec.allowed}{unit}{hint}')
     text = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__

@@ -107,6 +107,9 @@ def test_runtime_swap_equals_engine(mode, ros_env, tmp_path):
     # a type rclpy refuses before our check: the same shape, with the value and its type
     ('p_controller', ['-p', 'kp:=10'], "'p_controller.kp': 10 (integer) is not allowed; "
      "expected a finite number [V/V] (write 10.0: ROS reads 10 as an integer)"),
+    # ... and where the double is out of range too, it is not suggested
+    ('plant', ['-p', 'rate_hz:=0'], "'plant.rate_hz': 0 (integer) is not allowed; expected a "
+     "finite number in [1, 100000] [Hz] (and a double: ROS reads 0 as an integer)"),
     ('lead_compensator', ['-p', 'enabled:=maybe'],
      "'lead_compensator.enabled': maybe (string) is not allowed; expected true or false"),
     ('encoder', ['-p', 'counts_per_revolution:=-5'],
