@@ -964,11 +964,10 @@ def codec_decode_us(messages: list[tuple[int, bytes, int]], count: int = 20000
     from servo_sim.core.cdr import decode_joint_state, joint_state_decoder
     data = next(d for _, d, _ in messages if len(d) > 40)
     decode = joint_state_decoder(finite=True)
-    stream, generic, checked, theirs = _best_means_us(
+    return _best_means_us(
         (lambda _: decode(data), lambda _: decode_joint_state(data),
          lambda _: decode_joint_state(data).finite(),
          lambda _: deserialize_message(data, JointState)), count)
-    return stream, generic, checked, theirs
 
 
 def codec_encode_us(count: int = 20000) -> tuple[float, float, float]:
@@ -983,12 +982,11 @@ def codec_encode_us(count: int = 20000) -> tuple[float, float, float]:
     encode = joint_state_encoder(names=names, position=1, velocity=1)
     position, velocity = (0.5,), (-1.25,)
     msg = JointState(name=list(names), position=list(position), velocity=list(velocity))
-    layout, generic, theirs = _best_means_us(
+    return _best_means_us(
         (lambda k: encode(k, position, velocity),
          lambda k: encode_joint_state(stamp_ns=k, names=names, position=position,
                                       velocity=velocity),
          lambda _: serialize_message(msg)), count)
-    return layout, generic, theirs
 
 
 # -- main ----------------------------------------------------------------------------------
