@@ -13,14 +13,14 @@ from __future__ import annotations
 
 import math
 import textwrap
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from collections.abc import Collection, Iterable, Mapping
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from servo_sim.errors import ParameterError
+from servo_sim import paramfile
+from servo_sim.paramfile import format_value, ros_type, section_matches
 
 Value = bool | int | float | str
 
@@ -69,13 +69,40 @@ class Param:
     high_open: bool = False
     choices: tuple[str, ...] = ()
     read_only: bool = False
+    #: ``rclpy``: declared by rclpy itself on every node (use_sim_time); the schema only
+    #: documents and validates it
+    owner: str = 'servo_sim'
+    #: the plant quantity a compensator's model constant stands for (a plant parameter name,
+    #: or ``inertia``: J = J_m + J_s / I^2); the runner and the launch file give it the
+    #: plant's value unless a file sets it for this node itself
+    shares: str = ''
 
     @property
     def shown_default(self) -> str:
-        """The default as a parameter file writes it (true, 'lugre', 0.001)."""
-        if self.type is bool:
-            return str(self.default).lower()
-        return repr(self.default) if self.type is str else f'{self.default:g}'
+        """The default as a parameter file writes it (true, 'lugre', 0.001, 100.0): a double
+        always with a point or an exponent, since ROS reads ``100`` as an integer."""
+        if self.type is str:
+            return repr(self.default)
+        return format_value(self.default)
+
+    @property
+    def ros_type(self) -> str:
+        """The ROS parameter type: ``double``, ``integer``, ``bool`` or ``string``."""
+        return {float: 'double', int: 'integer', bool: 'bool', str: 'string'}[self.type]
+
+    @property
+    def unit_text(self) -> str:
+        """The unit for people: ``dimensionless`` for ``1``, else the unit ('' for none)."""
+        return 'dimensionless' if self.unit == '1' else self.unit
+
+    @property
+    def closed_range(self) -> tuple[float, float] | None:
+        """(low, high) when the allowed numbers form a closed, finite interval (what a ROS
+        ``floating_point_range`` / ``integer_range`` can state), else None."""
+        if (self.type in (int, float) and self.low is not None and self.high is not None
+                and not (self.low_open or self.high_open)):
+            return self.low, self.high
+        return None
 
     @property
     def allowed(self) -> str:
@@ -91,22 +118,52 @@ class Param:
             return kind
         lo = '(' if self.low_open or self.low is None else '['
         hi = ')' if self.high_open or self.high is None else ']'
-        low = '-inf' if self.low is None else f'{self.low:g}'
-        high = 'inf' if self.high is None else f'{self.high:g}'
+        low = '-inf' if self.low is None else _bound(self.low, self.type)
+        high = 'inf' if self.high is None else _bound(self.high, self.type)
         return f'{kind} in {lo}{low}, {high}{hi}'
 
-    def validate(self, value: Any, *, node: str = '') -> Value:
-        """Return ``value`` coerced to the declared type, or raise ParameterError."""
-        where = f'{node}.{self.name}' if node else self.name
-        ok = self._coerce(value)
+    def validate(self, value: Any, *, node: str = '', ros_typed: bool = False,
+                 text: str | None = None) -> Value:
+        """Return ``value`` coerced to the declared type, or raise ParameterError.
+
+        ``ros_typed``: ``value`` comes from ROS (a parameter file as rcl reads it, a
+        parameter set on a node) and must have the declared type exactly, as a node demands:
+        an integer for a double is refused.  ``text``: the value as the user wrote it, shown
+        in the message.
+        """
+        wrong_type = ros_typed and not _ros_type_matches(self.type, value)
+        ok = None if wrong_type else self._coerce(value)
         if ok is None:
-            shown = 'nan' if isinstance(value, float) and math.isnan(value) else repr(value)
-            shown = shown if len(shown) <= 60 else shown[:57] + '...'
-            msg = f'parameter {where!r}: {shown} is not allowed; expected {self.allowed}'
-            if self.unit:
-                msg += f' [{self.unit}]'
-            raise ParameterError(msg)
+            raise ParameterError(self._refusal(value, node=node, text=text,
+                                               wrong_type=wrong_type))
         return ok
+
+    def _refusal(self, value: Any, *, node: str, text: str | None, wrong_type: bool) -> str:
+        """The one line of a refused value: parameter, value (as written), what is allowed."""
+        where = f'{node}.{self.name}' if node else self.name
+        if text is None and wrong_type and value is not None:
+            shown = format_value(value) if not isinstance(value, str) else value
+        elif text is None:
+            shown = 'nan' if isinstance(value, float) and math.isnan(value) else repr(value)
+        else:
+            shown = text
+        shown = shown if len(shown) <= 60 else shown[:57] + '...'
+        if wrong_type:
+            kind = ros_type(value)
+            canonical = format_value(value) if value is not None else ''
+            if text is not None and canonical and text != canonical and kind != 'string':
+                kind += f' {canonical}'
+            shown += f' ({kind})'
+        msg = f'parameter {where!r}: {shown} is not allowed; expected {self.allowed}'
+        if self.unit_text:
+            msg += f' [{self.unit_text}]'
+        if wrong_type and self.type is float and type(value) is int:
+            try:
+                self.validate(float(value))
+                msg += f' (write {value}.0: ROS reads {value} as an integer)'
+            except ParameterError:
+                msg += f' (and a double: ROS reads {value} as an integer)'
+        return msg
 
     def _coerce(self, value: Any) -> Value | None:
         if self.type is bool:
@@ -137,6 +194,16 @@ class Param:
         return value
 
 
+def _bound(value: float, kind: type) -> str:
+    """A range bound for people: 2147483647 for an integer, 1e+05 -> 100000 for a double."""
+    return str(int(value)) if kind is int else f'{value:.15g}'
+
+
+def _ros_type_matches(declared: type, value: Any) -> bool:
+    """True if ``value`` has the ROS type of ``declared`` (bool, integer, double, string)."""
+    return type(value) is declared
+
+
 def _f(name: str, default: float, unit: str, description: str, *, low: float | None = None,
        high: float | None = None, low_open: bool = False, read_only: bool = False) -> Param:
     return Param(name, float, float(default), unit, description, low=low, high=high,
@@ -156,6 +223,13 @@ _COMMON = (
     Param('joint_name', str, 'joint1', '', 'Joint name carried in every JointState message.',
           read_only=True),
 )
+
+#: Declared by rclpy on every node; in the schema for files, docs and the plant's check.
+_USE_SIM_TIME = Param('use_sim_time', bool, False, '', 'ROS time of the node from /clock '
+                      '(the plant publishes it in lockstep) instead of the system clock; the '
+                      'loop itself runs on the stamps of its messages either way.  The plant '
+                      'refuses true in realtime mode (nobody publishes /clock there).',
+                      owner='rclpy')
 
 _R = _f('armature_resistance', _R_A, 'ohm', 'Armature resistance R_a.', low=0.0, low_open=True)
 _KM = _f('torque_constant', _K_M, 'N*m/A', 'Motor torque constant K_m.', low=0.0, low_open=True)
@@ -201,8 +275,8 @@ _PLANT = (
     _b('dead_zone.enabled', False, 'Dead zone of the drive input.'),
     _f('dead_zone.half_width', 0.5, 'V', 'Drive inputs within +-half_width give zero voltage.',
        low=0.0),
-    Param('substeps', int, 1, '1', 'Integrator sub-steps per tick (see README: Integrator).',
-          low=1, high=10000),
+    Param('substeps', int, 1, 'per tick', 'Integrator sub-steps per tick (equal parts of the '
+          'tick Ts).', low=1, high=10000),
     _f('duration', 0.0, 's', 'Stop advancing after this much sim time (0: never); a change '
        'at run time counts from the next tick (a finished plant stays finished).', low=0.0),
     _b('autostart', True, 'Start as soon as drive_command has a publisher and joint_states a '
@@ -242,15 +316,18 @@ _LEAD = (
 _FRICTION_COMP = (
     _b('enabled', False, 'Add the adaptive Coulomb friction estimate M* (eqs. 9-11).'),
     _f('adaptation_gain', 50.0, '1/s', 'Adaptation gain K.', low=0.0),
-    _f('inertia', _J_TOTAL, 'kg*m^2', 'Inertia J referred to the rotor shaft.', low=0.0,
-       low_open=True),
+    replace(_f('inertia', _J_TOTAL, 'kg*m^2', 'Inertia J referred to the rotor shaft the '
+               "compensator assumes (experiment and the launch file: the plant's "
+               'J_m + J_s/I^2, unless set here).', low=0.0, low_open=True), shares='inertia'),
     Param('torque_estimate', str, 'command', '', 'u_c of eq. (10): command = input volts * '
           'K_m/R_a; back_emf_corrected = (input volts - K_e*omega)*K_m/R_a, the torque the '
           'command actually applies (Friedland & Park).',
           choices=('command', 'back_emf_corrected')),
     _f('velocity_deadband', 0.01, 'rad/s', 'sign(omega) = 0 for |omega| <= this (rotor '
        'shaft velocity from the encoder estimate).', low=0.0),
-    _R, _KM, _KE, _GR,
+    *(replace(p, shares=p.name, description=f'{p.description[:-1]} the compensator assumes '
+              f'(experiment and the launch file: the plant\'s, unless set here).')
+      for p in (_R, _KM, _KE, _GR)),
 )
 
 _EXPERIMENT = (
@@ -272,14 +349,14 @@ _RECORDER = (
 
 #: node name -> its parameters (the common ones first).
 SCHEMA: dict[str, tuple[Param, ...]] = {
-    PLANT: _COMMON + _PLANT,
-    ENCODER: _COMMON + _ENCODER,
-    STEP_REFERENCE: _COMMON + _STEP,
-    P_CONTROLLER: _COMMON + _P,
-    LEAD_COMPENSATOR: _COMMON + _LEAD,
-    FRICTION_COMPENSATOR: _COMMON + _FRICTION_COMP,
+    PLANT: _COMMON + _PLANT + (_USE_SIM_TIME,),
+    ENCODER: _COMMON + _ENCODER + (_USE_SIM_TIME,),
+    STEP_REFERENCE: _COMMON + _STEP + (_USE_SIM_TIME,),
+    P_CONTROLLER: _COMMON + _P + (_USE_SIM_TIME,),
+    LEAD_COMPENSATOR: _COMMON + _LEAD + (_USE_SIM_TIME,),
+    FRICTION_COMPENSATOR: _COMMON + _FRICTION_COMP + (_USE_SIM_TIME,),
     EXPERIMENT: _EXPERIMENT,
-    RECORDER: _RECORDER,
+    RECORDER: _RECORDER + (_USE_SIM_TIME,),
 }
 
 #: Parameters that a ``/**:`` section may set for every node.
@@ -337,11 +414,15 @@ def build_config(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
                  strict: bool = True) -> Config:
     """Defaults updated by per-node ``overrides`` (node -> name -> value), validated.
 
-    The ``'/**'`` key applies to every node that declares the name; other keys name a node,
-    also as ``/ns/node`` or ``/**/node``.  With ``strict``, names that no node declares
-    raise ParameterError.
+    The Python form of a configuration (engine helpers, tests): ``'/**'`` applies to every
+    node that declares the name; other keys name a node, also as ``/ns/node`` or
+    ``/**/node``; an integer is taken for a double.  With ``strict``, names that no node
+    declares raise ParameterError.  A compensator's model constants not set for it take the
+    plant's values (see :func:`inherit_plant_constants`).  Parameter files go through
+    :func:`load_config`, which reads them as ROS does.
     """
     config = default_config()
+    explicit: set[tuple[str, str]] = set()
     for node, values in (overrides or {}).items():
         targets = list(SCHEMA) if node == '/**' else [node_key(node)]
         for name, value in flatten(values).items():
@@ -351,11 +432,49 @@ def build_config(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
                 if spec is None:
                     continue
                 config[target][name] = spec.validate(value, node=target)
+                explicit.add((target, name))
                 hit = True
             if strict and not hit:
                 raise ParameterError(f'parameter {node}.{name!r} does not exist')
+    return _finish(config, explicit)
+
+
+def _finish(config: Config, explicit: set[tuple[str, str]]) -> Config:
+    inherit_plant_constants(config, explicit)
     check_shared(config)
+    check_combinations(config)
     return config
+
+
+def plant_quantity(plant: Mapping[str, Value], quantity: str) -> float:
+    """The plant's value of a shared model constant: a plant parameter, or ``inertia``
+    J = J_m + J_s / I^2 [kg*m^2] (eq. 1)."""
+    if quantity == 'inertia':
+        return plant['rotor_inertia'] + plant['load_inertia'] / plant['gear_ratio'] ** 2
+    return plant[quantity]
+
+
+def inherit_plant_constants(config: Config, explicit: Collection[tuple[str, str]]) -> None:
+    """Give every model constant of a compensator (``Param.shares``) the plant's value,
+    unless ``explicit`` holds (node, name): set for that node itself (in place)."""
+    for node, specs in SCHEMA.items():
+        for spec in specs:
+            if spec.shares and (node, spec.name) not in explicit:
+                config[node][spec.name] = float(plant_quantity(config[PLANT], spec.shares))
+
+
+def model_mismatches(config: Config) -> list[str]:
+    """The compensators' model constants that differ from the plant's (a deliberate model
+    mismatch: set for the compensator itself), as ``node.name = value (plant: value)``."""
+    out = []
+    for node, specs in SCHEMA.items():
+        for spec in specs:
+            if not spec.shares:
+                continue
+            mine, plants = config[node][spec.name], plant_quantity(config[PLANT], spec.shares)
+            if not math.isclose(mine, plants, rel_tol=1e-12, abs_tol=0.0):
+                out.append(f'{node}.{spec.name} = {mine:.6g} (plant: {plants:.6g})')
+    return out
 
 
 def check_shared(config: Config) -> None:
@@ -374,35 +493,89 @@ def check_shared(config: Config) -> None:
                                  f"must be the same for every node: set it under '/**'")
 
 
-def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
-    """Read a ROS 2 parameter file into node -> name -> value (flattened, not validated)."""
-    path = Path(path)
-    try:
-        tree = yaml.safe_load(path.read_text())
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
-        raise ParameterError(f'{path}: cannot read parameter file: {err}'.splitlines()[0]) \
-            from err
-    if not isinstance(tree, Mapping):
-        raise ParameterError(f'{path}: not a ROS 2 parameter file (expected a mapping)')
-    out: dict[str, dict[str, Any]] = {}
-    for node, section in tree.items():
-        if not isinstance(section, Mapping) or 'ros__parameters' not in section:
-            raise ParameterError(f'{path}: section {node!r} has no ros__parameters')
-        values = section['ros__parameters'] or {}
-        if not isinstance(values, Mapping):
-            raise ParameterError(f'{path}: ros__parameters of {node!r} is not a mapping of '
-                                 f'names to values')
-        out.setdefault(str(node), {}).update(flatten(values))
-    return out
+def check_combinations(config: Config) -> None:
+    """ParameterError for values that are each allowed but make no sense together."""
+    for node, values in config.items():
+        check_node(node, values)
 
 
-def load_config(path: str | Path) -> Config:
-    """Validated configuration from a ROS 2 parameter file (unset parameters: defaults)."""
-    values = load_params_file(path)  # its errors name the file already
+def check_node(node: str, values: Mapping[str, Value]) -> None:
+    """ParameterError if one node's values make no sense together (each node checks its own
+    at start-up and on every change)."""
+    if node == PLANT and values.get('use_sim_time') and values.get('mode') == 'realtime':
+        raise ParameterError(PLANT_SIM_TIME_REALTIME)
+
+
+#: Why the plant refuses use_sim_time true in real time (its start-up error and the runner's).
+PLANT_SIM_TIME_REALTIME = (
+    "parameter 'plant.use_sim_time': true is not allowed with mode 'realtime': the plant "
+    'then runs on the wall clock and nobody publishes /clock; use mode lockstep (the plant '
+    'publishes /clock) or use_sim_time false')
+
+
+@dataclass(frozen=True)
+class FileConfig:
+    """A parameter file read for the graph's nodes: the validated ``config``, the ``notes``
+    about entries no node of the graph uses (a node ignores them too) and the ``explicit``
+    (node, name) pairs the file sets."""
+
+    config: Config
+    notes: tuple[str, ...]
+    explicit: frozenset[tuple[str, str]]
+
+
+def read_config(path: str | Path, *, namespace: str = '') -> FileConfig:
+    """Validated configuration of the graph's nodes (``/namespace/node``) from a ROS 2
+    parameter file, read exactly as a node started with ``--params-file`` reads it
+    (:mod:`servo_sim.paramfile`): the same spellings, the same types (an integer for a
+    double is refused, as the node refuses it), the same sections.  ParameterError names
+    the file, the line and the value as written."""
+    return config_from_file(paramfile.read(path), where=str(path), namespace=namespace)
+
+
+def config_from_file(pfile: paramfile.ParamsFile, *, where: str,
+                     namespace: str = '') -> FileConfig:
+    """:func:`read_config` of a parsed file (``where`` names it in messages)."""
+    path = where
+    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    config = default_config()
+    explicit: set[tuple[str, str]] = set()
+    used: set[tuple[str, str]] = set()
+    for node in SCHEMA:
+        specs = params_of(node)
+        for section in pfile.matches(f'{ns}/{node}'):
+            for name, entry in pfile.sections[section].items():
+                spec = specs.get(name)
+                if spec is None:
+                    continue
+                used.add((section, name))
+                try:
+                    config[node][name] = spec.validate(entry.value, node=node, ros_typed=True,
+                                                       text=entry.text)
+                except ParameterError as err:
+                    raise ParameterError(f'{path}:{entry.line}: {err}') from err
+                explicit.add((node, name))
+    notes = []
+    for section, values in pfile.sections.items():
+        if not any(section_matches(section, f'{ns}/{node}') for node in SCHEMA):
+            if values:
+                notes.append(f'{path}: section {section!r} matches no node of the graph '
+                             f'(namespace {ns or "/"}; ignored)')
+            continue
+        notes.extend(f'{path}:{entry.line}: no node of the graph declares {name!r} '
+                     f'(section {section!r}; ignored, as a node ignores it)'
+                     for name, entry in values.items() if (section, name) not in used)
     try:
-        return build_config(values)
+        config = _finish(config, explicit)
     except ParameterError as err:
         raise ParameterError(f'{path}: {err}') from err
+    return FileConfig(config, tuple(notes), frozenset(explicit))
+
+
+def load_config(path: str | Path, *, namespace: str = '') -> Config:
+    """Validated configuration from a ROS 2 parameter file (see :func:`read_config`;
+    unset parameters: defaults)."""
+    return read_config(path, namespace=namespace).config
 
 
 def tick_ns(rate_hz: float) -> int:
@@ -419,19 +592,18 @@ def markdown_table(nodes: Iterable[str] = tuple(SCHEMA)) -> str:
     """The README's parameter table, generated from the schema."""
     lines = ['| node | parameter | type | default | unit | allowed | description |',
              '|---|---|---|---|---|---|---|']
-    seen_common = False
+    seen: set[str] = set()
     for node in nodes:
         for p in SCHEMA[node]:
-            if p.name in SHARED_NAMES:
-                if seen_common:
+            where = node
+            if p.name in SHARED_NAMES or p.owner == 'rclpy':
+                if p.name in seen:
                     continue
-                where = 'all'
-            else:
-                where = node
+                seen.add(p.name)
+                where = 'all' if p.owner != 'rclpy' else 'all (rclpy)'
             ro = ' (read-only)' if p.read_only else ''
-            lines.append(f'| {where} | `{p.name}` | {p.type.__name__} | {p.shown_default} | '
-                         f'{p.unit} | {p.allowed}{ro} | {p.description} |')
-        seen_common = seen_common or any(p.name in SHARED_NAMES for p in SCHEMA[node])
+            lines.append(f'| {where} | `{p.name}` | {p.ros_type} | {p.shown_default} | '
+                         f'{p.unit_text} | {p.allowed}{ro} | {p.description} |')
     return '\n'.join(lines)
 
 
@@ -440,9 +612,9 @@ def help_text(node: str) -> str:
     description (the README table's rows of that node)."""
     lines = []
     for p in SCHEMA[node]:
-        unit = f' {p.unit}' if p.unit else ''
+        unit = f' {p.unit_text}' if p.unit_text else ''
         ro = ', read-only' if p.read_only else ''
-        lines.append(f'  {p.name} ({p.type.__name__}, default {p.shown_default}{unit}; '
+        lines.append(f'  {p.name} ({p.ros_type}, default {p.shown_default}{unit}; '
                      f'{p.allowed}{ro})')
         lines.extend(textwrap.wrap(p.description, 95, initial_indent=' ' * 6,
                                    subsequent_indent=' ' * 6))
@@ -450,12 +622,13 @@ def help_text(node: str) -> str:
 
 
 README_BEGIN = ('<!-- PARAMETERS:BEGIN (generated by: python -m servo_sim.params --readme '
-                'README.md) -->')
+                'docs/parameters.md) -->')
 README_END = '<!-- PARAMETERS:END -->'
 
 
 def update_readme(path: str | Path) -> bool:
-    """Rewrite the parameter table between the README markers; True if it changed."""
+    """Rewrite the parameter table between its markers in ``path`` (docs/parameters.md);
+    True if it changed."""
     path = Path(path)
     text = path.read_text()
     head, begin, rest = text.partition(README_BEGIN)

@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
-import yaml
-
+from servo_sim import paramfile
 from servo_sim.errors import ParameterError
-from servo_sim.params import LOOP_NODES, RECORDER, SCHEMA, Config, load_config
+from servo_sim.params import LOOP_NODES, RECORDER, SCHEMA, Config, FileConfig, read_config
 
 #: Presets in the order of the paper's figures (SPEC §4).
 PRESETS = ('linear', 'saturation', 'friction', 'friction_compensated', 'backlash',
@@ -43,27 +40,23 @@ def resolve(preset_or_file: str) -> tuple[str, Path]:
     return preset_or_file, candidate
 
 
-def load(preset_or_file: str) -> tuple[str, Config]:
-    """(name, validated full configuration) of a preset or parameter file."""
+def load(preset_or_file: str, *, namespace: str = '') -> tuple[str, Config]:
+    """(name, validated full configuration) of a preset or parameter file, read as the
+    graph's nodes under ``namespace`` read it (see :func:`servo_sim.params.read_config`)."""
+    name, loaded = read(preset_or_file, namespace=namespace)
+    return name, loaded.config
+
+
+def read(preset_or_file: str, *, namespace: str = '') -> tuple[str, FileConfig]:
+    """(name, :class:`~servo_sim.params.FileConfig`) of a preset or parameter file."""
     name, path = resolve(preset_or_file)
-    return name, load_config(path)
-
-
-def _nest(values: Mapping[str, Any]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for name, value in values.items():
-        parts = name.split('.')
-        node = out
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = value
-    return out
+    return name, read_config(path, namespace=namespace)
 
 
 def params_file_text(config: Config, nodes: tuple[str, ...] = tuple(SCHEMA)) -> str:
-    """A ROS 2 parameter file holding every parameter of ``nodes`` (keys ``/**/<node>``)."""
-    tree = {f'/**/{node}': {'ros__parameters': _nest(config[node])} for node in nodes}
-    return yaml.safe_dump(tree, sort_keys=False, default_flow_style=False)
+    """A ROS 2 parameter file holding every parameter of ``nodes`` (keys ``/**/<node>``),
+    written so that rcl reads back every value with its type (:func:`paramfile.dump`)."""
+    return paramfile.dump({f'/**/{node}': config[node] for node in nodes})
 
 
 def run_nodes() -> tuple[str, ...]:
@@ -71,4 +64,4 @@ def run_nodes() -> tuple[str, ...]:
     return LOOP_NODES + (RECORDER,)
 
 
-__all__ = ['PRESETS', 'config_dir', 'load', 'params_file_text', 'resolve', 'run_nodes']
+__all__ = ['PRESETS', 'config_dir', 'load', 'params_file_text', 'read', 'resolve', 'run_nodes']

@@ -5,6 +5,7 @@ venv's `colcon build` and `colcon test` there (restricted to test/test_smoke_col
 so the suite never recurses into itself).
 """
 import ast
+import re
 import configparser
 import importlib
 import importlib.metadata
@@ -17,7 +18,6 @@ import xml.etree.ElementTree as ElementTree
 
 import pytest
 
-from servo_sim.cli.experiment import SIDE_NODES
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV = ROOT / '.venv'
@@ -90,18 +90,6 @@ def test_setup_cfg_installs_scripts_for_ros2_run():
     assert cfg['install']['install_scripts'] == '$base/lib/servo_sim'
     assert cfg['flake8']['max-line-length'] == '99'
     assert (ROOT / 'resource' / PKG).is_file()
-
-
-def test_launch_file_is_valid_python_and_starts_every_node():
-    path = ROOT / 'launch' / 'servo.launch.py'
-    source = path.read_text()
-    compile(source, str(path), 'exec')
-    assert 'def generate_launch_description' in source
-    nodes = set(_literal(path, 'NODE_EXECUTABLES'))
-    assert nodes == LAUNCHED_NODES
-    assert nodes <= set(console_scripts())
-    assert "'preset', default_value='linear'" in source
-    assert "'namespace'" in source
 
 
 def test_readme_scripts_are_executable():
@@ -220,122 +208,27 @@ def test_colcon_test_runs_the_pytest_suite(colcon_ws):
     assert 'test_package_imports' in names, names
 
 
-def _load_launch_file_with_stubs(monkeypatch):
-    """The launch file with stand-ins for launch/launch_ros (not on PyPI) that record what it
-    builds: Node(...) keyword arguments and LaunchConfiguration names."""
-    import types
-
-    def module(name, **attrs):
-        mod = types.ModuleType(name)
-        mod.__dict__.update(attrs)
-        monkeypatch.setitem(sys.modules, name, mod)
-        return mod
-
-    class Config:
-        def __init__(self, name):
-            self.name = name
-
-        def perform(self, context):
-            return context[self.name]
-
-    class Node:
-        def __init__(self, **kwargs):
-            self.kwargs = kwargs
-
-    module('launch', LaunchDescription=list)
-    module('launch.actions', DeclareLaunchArgument=lambda *a, **k: (a, k),
-           OpaqueFunction=lambda function: function)
-    module('launch.substitutions', LaunchConfiguration=Config)
-    module('launch_ros')
-    module('launch_ros.actions', Node=Node)
-    module('ament_index_python')
-    module('ament_index_python.packages', get_package_share_directory=lambda pkg: str(ROOT))
-    namespace: dict = {}
-    path = ROOT / 'launch' / 'servo.launch.py'
-    exec(compile(path.read_text(), str(path), 'exec'), namespace)
-    return namespace
+def _printed_strings():
+    """(module, line, text) of every string the package can print: string constants that
+    are not docstrings, and the first docstring line of the modules of executables (their
+    --help)."""
+    out = []
+    for path in sorted((ROOT / PKG).rglob('*.py')):
+        tree = ast.parse(path.read_text())
+        bare = {id(node.value) for node in ast.walk(tree) if isinstance(node, ast.Expr)}
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Constant) and isinstance(node.value, str)
+                    and id(node) not in bare and not node.value.startswith('<!--')):
+                out.append((path.name, node.lineno, node.value))
+        doc = ast.get_docstring(tree)
+        if doc and path.parent.name in ('nodes', 'cli'):
+            out.append((path.name, 1, doc.splitlines()[0]))
+    return out
 
 
-def _launch(monkeypatch, tmp_path, **given):
-    """Run the launch file's ``launch_nodes`` with launch arguments ``given`` (the others at
-    their defaults); return the launch namespace and the Node stand-ins."""
-    launch = _load_launch_file_with_stubs(monkeypatch)
-    declared = {a[0][0]: a[1]['default_value']
-                for a in launch['generate_launch_description']()[:-1]}
-    assert set(given) <= set(declared)
-    context = {**declared, 'output': str(tmp_path / 'bag'), **given}
-    return launch, launch['launch_nodes'](context)
-
-
-@pytest.mark.parametrize('relay_cpus, side_cpus', [('', ''), ('1', '0'), ('2-3', '0,1')])
-def test_launch_file_pins_like_the_runner(relay_cpus, side_cpus, monkeypatch, tmp_path):
-    launch, nodes = _launch(monkeypatch, tmp_path, preset='full_kp30', namespace='ns',
-                            relay_cpus=relay_cpus, side_cpus=side_cpus)
-    args = [a[0][0] for a in launch['generate_launch_description']()[:-1]]
-    assert args == ['preset', 'namespace', 'duration', 'mode', 'output', 'relay_cpus',
-                    'side_cpus']
-    assert set(launch['SIDE_NODES']) == SIDE_NODES
-    assert [n.kwargs['executable'] for n in nodes] == list(_literal(
-        ROOT / 'launch' / 'servo.launch.py', 'NODE_EXECUTABLES'))
-    for node in nodes:
-        side = node.kwargs['executable'] in launch['SIDE_NODES']
-        cpus = side_cpus if side else relay_cpus
-        assert node.kwargs['prefix'] == (f'taskset -c {cpus}' if cpus else None)
-
-
-@pytest.mark.parametrize('given, duration, mode', [
-    ({}, None, None),                                       # the preset's duration and mode
-    ({'duration': '2.5'}, 2.5, None),
-    ({'duration': '1', 'mode': 'realtime'}, 1.0, 'realtime'),
-])
-def test_launch_file_configures_the_nodes_as_the_runner_does(given, duration, mode,
-                                                             monkeypatch, tmp_path):
-    """Every node gets the run file the runner would write for the same preset, duration
-    and mode (run duration, recorder output, stop_after_ticks, embedded config), except that
-    the plant starts by itself."""
-    from servo_sim.cli.experiment import Runner
-    from servo_sim.params import load_config
-    from servo_sim.presets import load
-    _, nodes = _launch(monkeypatch, tmp_path, preset='friction_compensated', **given)
-    run_file = tmp_path / 'bag' / 'params.yaml'
-    assert {tuple(n.kwargs['parameters']) for n in nodes} == {(str(run_file),)}
-    name, config = load('friction_compensated')
-    expected = Runner(name=name, config=config, out=tmp_path / 'bag', duration=duration,
-                      mode=mode).config
-    expected['plant']['autostart'] = True
-    got = load_config(run_file)
-    assert got == expected
-    seconds = duration or config['experiment']['duration']
-    assert (got['plant']['duration'], got['plant']['hold_at_tick']) == (seconds, 0)
-    assert got['recorder']['output'] == str(tmp_path / 'bag')
-    assert expected['recorder']['config_file'] == str(run_file)
-    assert expected['recorder']['stop_after_ticks'] == (
-        0 if mode == 'realtime' else round((duration or config['experiment']['duration'])
-                                           * 1000) + 1)
-
-
-@pytest.mark.parametrize('namespace, remapped', [('', []), ('joint2', ['/joint2/clock']),
-                                                 ('/a/b/', ['/a/b/clock'])])
-def test_launch_file_gives_a_namespaced_graph_its_own_clock(namespace, remapped, monkeypatch,
-                                                            tmp_path):
-    _, nodes = _launch(monkeypatch, tmp_path, namespace=namespace)
-    for node in nodes:
-        assert node.kwargs['namespace'] == ('/' + namespace.strip('/') if namespace else '')
-        assert node.kwargs['remappings'] == [('/clock', to) for to in remapped]
-
-
-@pytest.mark.parametrize('given, fragment', [
-    ({'preset': 'nope'}, "unknown preset 'nope'"),
-    ({'duration': 'inf'}, '--duration must be a finite number > 0 s, not inf'),
-    ({'duration': '0'}, '--duration must be a finite number > 0 s, not 0.0'),
-    ({'duration': 'soon'}, "--duration must be a finite number > 0 s, not 'soon'"),
-    ({'duration': '0.0001'}, '--duration 0.0001 s is less than one tick (0.001 s)'),
-    ({'namespace': '1bad'}, "--namespace '1bad': Invalid namespace"),
-])
-def test_launch_file_refuses_bad_arguments_with_one_line(given, fragment, monkeypatch,
-                                                         tmp_path):
-    with pytest.raises(RuntimeError) as info:
-        _launch(monkeypatch, tmp_path, **given)
-    assert str(info.value).startswith(f'servo.launch.py: {fragment}'), str(info.value)
-    assert '\n' not in str(info.value)
-    assert not (tmp_path / 'bag').exists()  # refused before any run file is written
+def test_nothing_printed_refers_to_documents_outside_the_package():
+    """An installed package has no SPEC, README or docs/ to refer to."""
+    strings = _printed_strings()
+    assert len(strings) > 500  # the scan sees the package's messages
+    found = [s for s in strings if re.search(r'SPEC|README|docs/', s[2])]
+    assert not found, found

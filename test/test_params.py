@@ -2,6 +2,7 @@
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from servo_sim import params as P
@@ -198,11 +199,11 @@ def test_nested_yaml_names_flatten_to_dotted_parameters(tmp_path):
 
 
 @pytest.mark.parametrize('text, fragment', [
-    ('plant:\n  ros__parameters:\n    bogus: 1\n', 'bogus'),
     ('plant:\n  ros__parameters:\n    rotor_inertia: -1.0\n', 'rotor_inertia'),
     ('plant:\n  gear_ratio: 5\n', 'ros__parameters'),
     ('- 1\n- 2\n', 'mapping'),
-    ('plant: [unclosed\n', 'cannot read'),
+    ('plant: [unclosed\n', 'before ros__parameters'),
+    ('plant:\n  ros__parameters:\n    gear_ratio: [unclosed\n', 'not valid YAML'),
     ('plant:\n  ros__parameters: [1, 2]\n', "ros__parameters of 'plant' is not a mapping"),
     (b'\xff\xfe plant', "cannot read parameter file: 'utf-8' codec can't decode"),
 ])
@@ -279,3 +280,187 @@ def test_markdown_table_lists_every_parameter_once():
 def test_markdown_table_of_chosen_nodes_keeps_the_shared_rows():
     table = P.markdown_table(['recorder', 'plant'])   # the recorder has no shared parameter
     assert '| all | `rate_hz` |' in table and '| plant | `rate_hz` |' not in table
+
+
+# -- parameter files: read as a real node reads them ------------------------------------
+
+# (node class module, node, parameter): one parameter of each ROS type
+KINDS = [
+    ('servo_sim.nodes.plant:PlantNode', 'plant', 'friction.bristle_stiffness'),   # double
+    ('servo_sim.nodes.encoder:EncoderNode', 'encoder', 'counts_per_revolution'),  # integer
+    ('servo_sim.nodes.plant:PlantNode', 'plant', 'backlash.enabled'),             # bool
+    ('servo_sim.nodes.plant:PlantNode', 'plant', 'friction.model'),               # string
+]
+# the spellings of the issue's table and their neighbours
+NODE_SPELLINGS = [
+    '1e5', '1E5', '1e+5', '2e-5', '-1e5', '1.5e3', '1.e3', '.5', '+.5', '5.', '+3', '3',
+    '100000', '1_000', '0x10', '010', '08', '~', 'null', '"5"', "'1e5'", 'true', 'True',
+    'yes', 'on', 'no', 'lugre', "'lugre'", 'inf', '.nan', '1e999', '[1.0, 2.0]', '[1, 2]',
+    '[]', '!!str 5',
+]
+
+
+def _real_node(factory: str, path: Path, name: str):
+    """What a node started with ``--params-file path`` has for ``name``: ('value', v) or
+    ('refused', its one line)."""
+    import importlib
+
+    import rclpy
+    from rclpy.context import Context
+    module, cls = factory.split(':')
+    node_class = getattr(importlib.import_module(module), cls)
+    context = Context()
+    rclpy.init(args=['--ros-args', '--params-file', str(path)], context=context)
+    try:
+        node = node_class(context=context, enable_rosout=False,
+                          start_parameter_services=False)
+    except ParameterError as err:
+        return 'refused', str(err)
+    else:
+        value = node.params.values[name]
+        node.destroy_node()
+        return 'value', value
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.parametrize('spelling', NODE_SPELLINGS)
+@pytest.mark.parametrize('factory, node, name', KINDS, ids=[k[2] for k in KINDS])
+def test_runner_reads_a_file_as_the_node_receives_it(tmp_path, factory, node, name, spelling):
+    """read_config (the runner, report, launch file) against a real node started with the
+    same file: the same value of the same type, or both refuse; the runner's message names
+    the file, the line and the value as written."""
+    path = tmp_path / 'p.yaml'
+    path.write_text(f'{node}:\n  ros__parameters:\n    {name}: {spelling}\n')
+    real = _real_node(factory, path, name)
+    try:
+        got = ('value', P.read_config(path).config[node][name])
+    except ParameterError as err:
+        got = ('refused', str(err))
+    assert got[0] == real[0], (got, real)
+    if got[0] == 'value':
+        assert got[1] == real[1] and type(got[1]) is type(real[1])
+    else:
+        assert got[1].startswith(f'{path}:3: parameter {node + "." + name!r}: {spelling} ')
+        assert real[1].startswith(f'parameter {node + "." + name!r}: ')
+        assert '\n' not in got[1] and '\n' not in real[1]
+
+
+@pytest.mark.parametrize('spelling, fragment', [
+    ('10', '10 (integer) is not allowed; expected a finite number in (0, inf) [N*m/rad] '
+     '(write 10.0: ROS reads 10 as an integer)'),
+    ('0x10', '0x10 (integer 16) is not allowed'),
+    ('1e999', "1e999 (string) is not allowed; expected a finite number in (0, inf) [N*m/rad]"),
+    ('-1e5', '-1e5 is not allowed; expected a finite number in (0, inf)'),
+    ('[1.0, 2.0]', '[1.0, 2.0] (double array) is not allowed'),
+    ('[]', '[] (no value) is not allowed'),
+])
+def test_refusal_shows_the_value_as_written(tmp_path, spelling, fragment):
+    path = tmp_path / 'p.yaml'
+    path.write_text(f'# header\nplant:\n  ros__parameters:\n    friction:\n'
+                    f'      bristle_stiffness: {spelling}\n')
+    with pytest.raises(ParameterError) as info:
+        P.read_config(path)
+    msg = str(info.value)
+    assert msg.startswith(f"{path}:5: parameter 'plant.friction.bristle_stiffness': ")
+    assert fragment in msg, msg
+
+
+def test_unknown_names_are_noted_not_refused(tmp_path):
+    """A node ignores a parameter it does not declare; so does the runner, with a note."""
+    path = tmp_path / 'p.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    use_sim_time: true\n    bogus: 1\n'
+                    'plant:\n  ros__parameters:\n    kpp: 3\n    gear_ratio: 50.0\n'
+                    '/elsewhere/plant:\n  ros__parameters:\n    gear_ratio: 70.0\n'
+                    'other_node:\n  ros__parameters:\n    x: 1\n')
+    loaded = P.read_config(path)
+    assert loaded.config['plant']['gear_ratio'] == 50.0
+    assert all(loaded.config[n]['use_sim_time'] is True for n in P.SCHEMA if n != 'experiment')
+    notes = '\n'.join(loaded.notes)
+    assert f"{path}:4: no node of the graph declares 'bogus'" in notes
+    assert f"{path}:7: no node of the graph declares 'kpp' (section 'plant'" in notes
+    assert "section '/elsewhere/plant' matches no node of the graph" in notes
+    assert "section 'other_node' matches no node" in notes and len(loaded.notes) == 4
+
+
+def test_sections_apply_by_namespace_as_in_ros(tmp_path):
+    path = tmp_path / 'p.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    kp: 20.0\n'
+                    '/joint2/p_controller:\n  ros__parameters:\n    kp: 30.0\n'
+                    'p_controller:\n  ros__parameters:\n    kp: 40.0\n')
+    assert P.load_config(path)['p_controller']['kp'] == 40.0
+    assert P.load_config(path, namespace='joint2')['p_controller']['kp'] == 30.0
+    assert P.load_config(path, namespace='/joint3/')['p_controller']['kp'] == 20.0
+
+
+def test_plant_refuses_sim_time_in_real_time(tmp_path):
+    path = tmp_path / 'p.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    use_sim_time: true\n    mode: realtime\n')
+    with pytest.raises(ParameterError, match="'plant.use_sim_time': true is not allowed with "
+                       "mode 'realtime'"):
+        P.read_config(path)
+    path.write_text('/**:\n  ros__parameters:\n    mode: realtime\n'
+                    'recorder:\n  ros__parameters:\n    use_sim_time: true\n')
+    assert P.load_config(path)['recorder']['use_sim_time'] is True   # only the plant minds
+
+
+# -- one plant, one set of motor constants ----------------------------------------------
+
+SHARED = ['armature_resistance', 'torque_constant', 'back_emf_constant', 'gear_ratio']
+
+
+def test_compensator_takes_the_plants_motor_constants(tmp_path):
+    path = tmp_path / 'p.yaml'
+    path.write_text('plant:\n  ros__parameters:\n    armature_resistance: 2.5\n'
+                    '    torque_constant: 0.1\n    back_emf_constant: 0.11\n'
+                    '    gear_ratio: 50.0\n    rotor_inertia: 3e-5\n    load_inertia: 0.5\n')
+    config = P.load_config(path)
+    comp = config['friction_compensator']
+    assert [comp[n] for n in SHARED] == [2.5, 0.1, 0.11, 50.0]
+    np.testing.assert_allclose(comp['inertia'], 3e-5 + 0.5 / 50.0 ** 2, rtol=1e-15, atol=0)
+    assert P.model_mismatches(config) == []
+    # the Python form inherits the same way
+    py = P.build_config({'plant': {'gear_ratio': 50.0}})
+    assert py['friction_compensator']['gear_ratio'] == 50.0
+
+
+def test_a_deliberate_mismatch_is_kept_and_reported(tmp_path):
+    path = tmp_path / 'p.yaml'
+    path.write_text('plant:\n  ros__parameters:\n    gear_ratio: 50.0\n'
+                    'friction_compensator:\n  ros__parameters:\n    gear_ratio: 60.0\n'
+                    '    inertia: 2e-4\n')
+    loaded = P.read_config(path)
+    assert loaded.config['friction_compensator']['gear_ratio'] == 60.0
+    assert P.model_mismatches(loaded.config) == [
+        'friction_compensator.inertia = 0.0002 (plant: 0.0004142)',
+        'friction_compensator.gear_ratio = 60 (plant: 50)']
+    assert ('friction_compensator', 'gear_ratio') in loaded.explicit
+
+
+def test_a_constant_set_for_every_node_is_no_mismatch(tmp_path):
+    path = tmp_path / 'p.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    gear_ratio: 50.0\n')
+    config = P.load_config(path)
+    assert config['plant']['gear_ratio'] == config['friction_compensator']['gear_ratio'] == 50
+    assert P.model_mismatches(config) == []
+
+
+# -- ROS conventions of the declarations -------------------------------------------------
+
+def test_doubles_are_shown_as_doubles_and_units_readably():
+    specs = P.params_of('plant')
+    assert specs['gear_ratio'].shown_default == '100.0'      # ROS reads 100 as an integer
+    assert specs['gear_ratio'].unit_text == 'dimensionless'
+    assert specs['rotor_inertia'].shown_default == '1.42e-05'
+    text = P.help_text('plant')
+    assert 'gear_ratio (double, default 100.0 dimensionless;' in text
+    assert ' 1;' not in text and ' 1)' not in text
+
+
+def test_closed_ranges_are_those_with_two_finite_inclusive_bounds():
+    ranges = {(node, p.name): p.closed_range for node, specs in P.SCHEMA.items()
+              for p in specs if p.closed_range}
+    assert ranges == {(n, 'rate_hz'): (1.0, 100000.0) for n in P.SCHEMA
+                      if n not in ('experiment', 'recorder')} | {
+        ('plant', 'substeps'): (1, 10000),
+        ('encoder', 'counts_per_revolution'): (0, 2 ** 31 - 1)}

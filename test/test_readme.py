@@ -1,19 +1,64 @@
-"""The README documents what the code does: generated parameter table, commands, executables."""
+"""The README and docs/ document what the code does: generated tables, commands, executables,
+links that resolve."""
 
 import ast
 import re
 from pathlib import Path
 
+import pytest
+
+from servo_sim import paramfile
 from servo_sim.params import README_BEGIN, README_END, markdown_table
 
 ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / 'README.md').read_text()
+PARAMETERS_DOC = (ROOT / 'docs' / 'parameters.md').read_text()
+
+
+def _block(text: str, begin: str, end: str) -> str:
+    return text.split(begin, 1)[1].split(end, 1)[0].strip()
 
 
 def test_parameter_table_is_the_generated_one():
-    """Regenerate with: python -m servo_sim.params --readme README.md"""
-    table = README.split(README_BEGIN, 1)[1].split(README_END, 1)[0].strip()
-    assert table == markdown_table()
+    """Regenerate with: python -m servo_sim.params --readme docs/parameters.md"""
+    assert _block(PARAMETERS_DOC, README_BEGIN, README_END) == markdown_table()
+
+
+def test_spellings_table_is_the_generated_one():
+    """Regenerate with: python -m servo_sim.paramfile --docs docs/parameters.md"""
+    block = _block(PARAMETERS_DOC, paramfile.DOCS_BEGIN, paramfile.DOCS_END)
+    assert block == paramfile.spellings_table()
+
+
+def test_the_documented_spellings_are_checked_against_rcl():
+    import test_paramfile
+    assert set(paramfile.DOC_SPELLINGS) <= set(test_paramfile.SPELLINGS)
+
+
+def _markdown_files() -> list[Path]:
+    return [ROOT / 'README.md', ROOT / 'config' / 'README.md',
+            *sorted((ROOT / 'docs').glob('*.md'))]
+
+
+@pytest.mark.parametrize('path', _markdown_files(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_relative_link_resolves(path):
+    """Links to files (and their #anchors, for markdown files) exist."""
+    text = path.read_text()
+    for target in re.findall(r'\]\(([^)\s]+)\)', text):
+        if re.match(r'[a-z]+:', target):
+            continue  # http:, mailto:
+        file_part, _, anchor = target.partition('#')
+        dest = (path.parent / file_part).resolve() if file_part else path
+        assert dest.exists(), f'{path.name}: {target}'
+        if anchor and dest.suffix == '.md':
+            headings = {_anchor(h) for h in re.findall(r'^#+ (.+)$', dest.read_text(), re.M)}
+            assert anchor in headings, f'{path.name}: {target}'
+
+
+def _anchor(heading: str) -> str:
+    """GitHub's anchor of a heading: lower case, punctuation dropped, spaces to dashes."""
+    text = re.sub(r'[^\w\- ]', '', heading.strip().lower())
+    return text.replace(' ', '-')
 
 
 def test_the_two_setup_commands_exist_and_ci_calls_the_test_command():

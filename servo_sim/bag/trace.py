@@ -5,13 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import yaml
 
+from servo_sim import paramfile
 from servo_sim.bag.reader import BagReader
 from servo_sim.core.cdr import decode_joint_state
 from servo_sim.core.engine import SIGNALS, Trace
-from servo_sim.errors import BagError
-from servo_sim.params import Config, build_config
+from servo_sim.errors import BagError, ParameterError
+from servo_sim.params import Config, config_from_file
 
 #: signal -> (topic basename, field, index): where each engine signal is in the bag.
 SIGNAL_SOURCES = {
@@ -111,8 +111,7 @@ def embedded_config(custom_data: dict[str, str]) -> Config | None:
     if not text:
         return None
     try:
-        tree = yaml.safe_load(text)
-        return build_config({key: section['ros__parameters'] for key, section in tree.items()},
-                            strict=False)
-    except (yaml.YAMLError, KeyError, TypeError, AttributeError, ValueError) as err:
+        return config_from_file(paramfile.parse(text, source='servo_sim.config'),
+                                where='servo_sim.config').config
+    except ParameterError as err:
         raise BagError(f'embedded configuration is not a parameter file: {err}') from err

@@ -38,12 +38,11 @@ from typing import Any
 from servo_sim.cli.report import metrics_table as report_table, write_metrics
 from servo_sim.core.engine import duration_ticks
 from servo_sim.core.metrics import StepInfo, step_metrics
-import yaml
-
 from servo_sim.errors import ExperimentError, ParameterError, ServoSimError
+from servo_sim.paramfile import format_value, parse_value
 from servo_sim.params import (EXPERIMENT, LOOP_NODES, PLANT, RECORDER, STEP_REFERENCE, Config,
-                              params_of, tick_ns, validate)
-from servo_sim.presets import PRESETS, load, params_file_text, run_nodes
+                              model_mismatches, params_of, tick_ns)
+from servo_sim.presets import PRESETS, params_file_text, read, run_nodes
 
 #: topic -> minimum subscriptions the runner waits for (the recorder is one of them).
 EXPECTED_SUBSCRIBERS = {
@@ -96,8 +95,7 @@ class ScheduledChange:
     @property
     def target(self) -> str:
         """``NODE.NAME=VALUE``, the value as a parameter file writes it (true, 20.0)."""
-        value = yaml.safe_dump(self.value, default_flow_style=True).splitlines()[0]
-        return f'{self.node}.{self.name}={value}'
+        return f'{self.node}.{self.name}={format_value(self.value)}'
 
     @classmethod
     def parse(cls, text: str) -> 'ScheduledChange':
@@ -106,15 +104,23 @@ class ScheduledChange:
             tick, rest = text.split(':', 1)
             target, value = rest.split('=', 1)
             node, name = target.split('.', 1)
-            parsed = yaml.safe_load(value)
             tick_number = int(tick)
             if tick_number < 0:
                 raise ValueError(f'tick {tick_number} < 0')
-        except (ValueError, yaml.YAMLError) as err:
+        except ValueError as err:
             raise ParameterError(f'--set {text!r}: expected TICK:NODE.NAME=VALUE with a tick '
                                  f'>= 0') from err
-        value = validate(node, name, parsed)
-        if params_of(node)[name].read_only:
+        spec = params_of(node).get(name)
+        if spec is None:
+            raise ParameterError(f'--set {text!r}: parameter {node}.{name!r} does not exist')
+        try:
+            # VALUE as ``ros2 param set`` / ``-p name:=VALUE`` take it: rcl's spellings and
+            # types (20 is an integer, which a double parameter refuses)
+            value = spec.validate(parse_value(value), node=node, ros_typed=True,
+                                  text=value.strip())
+        except ParameterError as err:
+            raise ParameterError(f'--set {text!r}: {err}') from err
+        if spec.read_only:
             raise ParameterError(f'--set {text!r}: parameter {node}.{name!r} is read-only '
                                  f'(set it at start-up, in the parameter file)')
         return cls(tick_number, node, name, value)
@@ -291,6 +297,13 @@ def executable(name: str) -> list[str]:
         return [found]
     package = 'cli' if name in ('experiment', 'report', 'reindex') else 'nodes'
     return [sys.executable, '-m', f'servo_sim.{package}.{name}']
+
+
+def default_bag_dir(name: str, namespace: str = '') -> Path:
+    """``bags/<name>``, or ``bags/<ns>/<name>`` for a graph in a namespace (two graphs in
+    two namespaces do not write one bag)."""
+    ns = namespace.strip('/')
+    return Path('bags', *ns.split('/'), name) if ns else Path('bags') / name
 
 
 def graph_namespace(namespace: str) -> str:
@@ -793,7 +806,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('preset', nargs='?', help=f'preset ({", ".join(PRESETS)}) or a ROS 2 '
                         'parameter file')
     parser.add_argument('--all', action='store_true', help='run every preset')
-    parser.add_argument('--out', type=Path, help='bag directory (default bags/<preset>/)')
+    parser.add_argument('--out', type=Path, help='bag directory (default bags/<preset>/, '
+                        'with --namespace NS bags/NS/<preset>/)')
     parser.add_argument('--duration', type=float, help='sim time to run [s]')
     parser.add_argument('--single-process', action='store_true',
                         help='all nodes in this process, one executor')
@@ -828,8 +842,16 @@ def main(argv: list[str] | None = None) -> int:
         if args.all:
             return _run_all(args)
         changes = tuple(ScheduledChange.parse(text) for text in args.set)
-        name, config = load(args.preset)
-        runner = Runner(name=name, config=config, out=args.out or Path('bags') / name,
+        name, loaded = read(args.preset, namespace=args.namespace)
+        for note in loaded.notes:
+            print(f'experiment: note: {note}', file=sys.stderr)
+        config = loaded.config
+        mismatch = model_mismatches(config)
+        if mismatch:
+            print(f'experiment: note: deliberate model mismatch (set for the compensator '
+                  f'itself): {"; ".join(mismatch)}', file=sys.stderr)
+        runner = Runner(name=name, config=config,
+                        out=args.out or default_bag_dir(name, args.namespace),
                         duration=args.duration, single_process=args.single_process,
                         mode=args.mode, namespace=args.namespace, changes=changes,
                         affinity=args.affinity)
@@ -858,7 +880,8 @@ def _run_all(args: argparse.Namespace) -> int:
     endpoint of the previous run can linger into the next), then ``report`` on all bags."""
     bags = []
     for name in PRESETS:
-        command = executable('experiment') + [name, '--out', str(Path('bags') / name)]
+        out = default_bag_dir(name, args.namespace or '')
+        command = executable('experiment') + [name, '--out', str(out)]
         for flag, value in (('--duration', args.duration), ('--mode', args.mode),
                             ('--namespace', args.namespace or None)):
             if value is not None:
@@ -872,7 +895,7 @@ def _run_all(args: argparse.Namespace) -> int:
             print(f'experiment: preset {name} failed (exit {done.returncode})',
                   file=sys.stderr)
             return 1
-        bags.append(Path('bags') / name)
+        bags.append(out)
     return 0 if args.no_report else _report(bags)
 
 

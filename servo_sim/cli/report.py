@@ -33,6 +33,7 @@ from servo_sim.core.engine import Trace
 from servo_sim.core.metrics import StepInfo, step_metrics
 from servo_sim.errors import one_line, ReportError, ServoSimError
 from servo_sim.params import PLANT
+from servo_sim.presets import PRESETS
 
 #: (StepInfo field, column title with unit, format) of the metrics table.
 METRIC_COLUMNS = (('rise_time', 'rise s', '.3f'), ('settling_time', 'settle s', '.3f'),
@@ -255,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'{"PASS" if claim.passed else "FAIL"}  {claim.name}: {claim.numbers}')
     failures = sum(not c.passed for c in claims)
     if not claims:
-        print('claims: none apply to these bags (they need the presets of SPEC §4)')
+        print(f'claims: none apply to these bags (they compare bags of the paper\'s presets: '
+              f'{", ".join(PRESETS)})')
     elif failures:
         print(f'report: {failures} of {len(claims)} claims FAIL', file=sys.stderr)
         return EXIT_CLAIM_FAILED

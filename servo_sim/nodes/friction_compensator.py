@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from servo_sim.core.blocks import FrictionCompensator
 from servo_sim.core.cdr import JointStateData
 from servo_sim.nodes.loop import BlockNode
@@ -19,6 +21,16 @@ class FrictionCompensatorNode(BlockNode):
     block_class = FrictionCompensator
     inputs = ('lead_command', 'measured_joint_states')
     output = 'drive_command'
+
+    def __init__(self, node_name: str | None = None, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        v = self.params.values
+        # its own copy of the motor model: started by hand it does not know the plant's
+        self.get_logger().info(
+            f'compensating for R_a {v["armature_resistance"]:g} ohm, K_m '
+            f'{v["torque_constant"]:g} N*m/A, K_e {v["back_emf_constant"]:g} V*s/rad, I '
+            f'{v["gear_ratio"]:g}, J {v["inertia"]:g} kg*m^2 (its own parameters; experiment '
+            f"and the launch file set them to the plant's)")
 
     def compute(self, stamp_ns: int, command: JointStateData,
                 measured: JointStateData) -> bytes:

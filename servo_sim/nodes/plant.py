@@ -33,7 +33,7 @@ from servo_sim.core.cdr import (decode_joint_state, encode_clock, joint_state_de
 from servo_sim.core.plant import Plant
 from servo_sim.errors import MessageError
 from servo_sim.nodes.runtime import (LATEST_QOS, LOOP_QOS, main_for, raw_publish,
-                                     SchemaParameters, reject)
+                                     SchemaParameters, reject, steady_timer)
 from servo_sim.params import PLANT, seconds_to_ns, tick_ns
 
 _HOUSEKEEPING_S = 0.05
@@ -98,8 +98,12 @@ class PlantNode(Node):
         self.disturbance_sub = self.create_subscription(
             JointState, 'disturbance', self._on_disturbance, LATEST_QOS, raw=True)
         self.start_srv = self.create_service(Trigger, '~/start', self._on_start)
-        self.timer = self.create_timer(_HOUSEKEEPING_S, self._housekeeping)
+        self.timer = steady_timer(self, _HOUSEKEEPING_S, self._housekeeping)
         self.add_post_set_parameters_callback(self._after_set)
+        how = ('once drive_command has a publisher and joint_states a subscriber, or on '
+               '~/start' if values['autostart'] else 'on ~/start (autostart false)')
+        self.get_logger().info(f'ready: {values["mode"]} at {1e9 / self.ts_ns:g} Hz, '
+                               f'starts {how}')
 
     # -- parameters ----------------------------------------------------------------------
     def _set(self, name: str, value: Any) -> None:

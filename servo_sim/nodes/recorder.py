@@ -32,10 +32,11 @@ from std_msgs.msg import Bool
 from servo_sim.bag.qos import LOOP_QOS as BAG_LOOP_QOS
 from servo_sim.bag.qos import QosProfile
 from servo_sim.bag.writer import BagWriter
-from servo_sim.errors import BagError
+from servo_sim import paramfile
+from servo_sim.errors import BagError, ServoSimError
 from servo_sim.nodes.runtime import (LATEST_QOS, main_for, RECORD_QOS, reject,
-                                     SchemaParameters)
-from servo_sim.params import RECORDER
+                                     SchemaParameters, steady_timer)
+from servo_sim.params import config_from_file, model_mismatches, RECORDER
 
 #: Loop topics (relative names; /clock absolute) and their types: one message per tick each.
 LOOP_TOPICS = (
@@ -77,6 +78,19 @@ def _plain(value: Any) -> Any:
     return value
 
 
+def _mismatch(config_text: str) -> str:
+    """The run's deliberate model mismatch (compensator constants that differ from the
+    plant's, :func:`servo_sim.params.model_mismatches`), '' for none or no readable run
+    file."""
+    if not config_text:
+        return ''
+    try:
+        config = config_from_file(paramfile.parse(config_text), where='config_file').config
+    except ServoSimError:
+        return ''
+    return '; '.join(model_mismatches(config))
+
+
 def _profile(qos: Any) -> QosProfile:
     return QosProfile(history=qos.history.name.lower(), depth=qos.depth,
                       reliability=qos.reliability.name.lower(),
@@ -104,7 +118,8 @@ class RecorderNode(Node):
                 why = err.strerror if isinstance(err, OSError) else f'not UTF-8 text ({err})'
                 raise BagError(f'{values["config_file"]}: cannot read config_file: '
                                f'{why}') from err
-        info = {'servo_sim.preset': values['preset'], 'servo_sim.config': config_text}
+        info = {'servo_sim.preset': values['preset'], 'servo_sim.config': config_text,
+                'servo_sim.model_mismatch': _mismatch(config_text)}
         self.writer = BagWriter(Path(output), compression=values['compression'],
                                 custom_data=info, metadata={'servo_sim': info},
                                 overwrite=True)
@@ -129,9 +144,9 @@ class RecorderNode(Node):
         ready_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.ready_pub = self.create_publisher(Bool, '~/ready', ready_qos)
-        self._ready_timer = self.create_timer(0.02, self._check_ready)
+        self._ready_timer = steady_timer(self, 0.02, self._check_ready)
         self._crowded: set[int] = set()
-        self._crowd_timer = self.create_timer(_CROWD_CHECK_S, self._check_crowded)
+        self._crowd_timer = steady_timer(self, _CROWD_CHECK_S, self._check_crowded)
         self.get_logger().info(f'recording to {self.writer.path}')
 
     def _check_crowded(self) -> None:

@@ -27,7 +27,9 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -36,7 +38,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from servo_sim.errors import one_line, ParameterError, ServiceTimeout, ServoSimError
 from servo_sim.bag.qos import LOOP_QOS as _BAG_LOOP_QOS
-from servo_sim.params import help_text, Param, Value, params_of
+from servo_sim.params import check_node, help_text, Param, Value, params_of
 
 LOOP_DEPTH = _BAG_LOOP_QOS.depth
 
@@ -66,19 +68,34 @@ _WRONG_TYPE = re.compile(r"to '(?P<value>.*)' of type '(?P<type>[A-Z_]+)'")
 
 
 def descriptor(param: Param) -> ParameterDescriptor:
-    """ROS parameter descriptor of a schema entry (unit and range in the text fields)."""
-    unit = f' [{param.unit}]' if param.unit else ''
-    return ParameterDescriptor(
+    """ROS parameter descriptor of a schema entry: unit in the description, what is allowed
+    in ``additional_constraints``, and a closed numeric interval also as
+    ``floating_point_range`` / ``integer_range`` (``ros2 param describe`` prints it,
+    rqt_reconfigure draws a slider, rclpy refuses values outside it)."""
+    unit = f' [{param.unit_text}]' if param.unit_text else ''
+    out = ParameterDescriptor(
         name=param.name, type=_ROS_TYPES[param.type],
         description=param.description + unit,
         additional_constraints=f'{param.allowed}{unit}', read_only=param.read_only)
+    bounds = param.closed_range
+    if bounds is not None and param.type is float:
+        out.floating_point_range = [FloatingPointRange(
+            from_value=float(bounds[0]), to_value=float(bounds[1]), step=0.0)]
+    elif bounds is not None:
+        out.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]),
+                                          step=1)]
+    return out
 
 
 class SchemaParameters:
     """Declares ``schema_node``'s parameters on ``node`` and validates changes.
 
-    ``values`` holds the current values; accepted run-time changes are queued and applied by
-    :meth:`apply_pending` (call it at the start of every tick) through ``on_change``.
+    ``values`` holds the current values (use_sim_time too, which rclpy declares itself);
+    accepted run-time changes are queued and applied by :meth:`apply_pending` (call it at
+    the start of every tick) through ``on_change``.  A start-up value the schema refuses
+    (from ``--params-file`` or ``-p``, typed as rcl read it) raises ParameterError with the
+    schema's one line; a refused run-time change is logged as a WARN (the node is fine)
+    and answered with the same line as the reason.
     """
 
     def __init__(self, node: Node, schema_node: str,
@@ -90,35 +107,68 @@ class SchemaParameters:
         """Accepted changes not applied yet (empty: nothing to apply)."""
         self._on_change = on_change
         self._started = False
+        self.values: dict[str, Value] = {}
+        node.add_pre_set_parameters_callback(self._warn)
         node.add_on_set_parameters_callback(self._validate)
+        # what --params-file and -p give this node (rclpy's own table; absent elsewhere)
+        overrides = getattr(node, '_parameter_overrides', {})
+        name = node.get_name()
         for spec in self._specs.values():
+            if spec.name in overrides:
+                spec.validate(overrides[spec.name].value, node=name, ros_typed=True)
+            if spec.owner != 'servo_sim':
+                continue  # declared by rclpy (use_sim_time)
             try:
                 node.declare_parameter(spec.name, spec.default, descriptor(spec))
             except ParameterError:
                 raise
             except Exception as err:  # rclpy's type/value exceptions carry a long text
-                raise ParameterError(_first_line(err, spec, node.get_name())) from err
-        self.values: dict[str, Value] = {
-            name: node.get_parameter(name).value for name in self._specs}
+                raise ParameterError(_first_line(err, spec, name)) from err
+        self.values = {name: node.get_parameter(name).value for name in self._specs}
+        check_node(schema_node, self.values)
         self.pending.clear()
         self._started = True
 
-    def _validate(self, parameters: Sequence[rclpy.Parameter]) -> SetParametersResult:
-        accepted = []
+    def _refusal(self, parameters: Sequence[rclpy.Parameter]) -> str:
+        """Why the schema refuses this change ('' if it accepts it)."""
+        values = dict(self.values)
         for parameter in parameters:
             spec = self._specs.get(parameter.name)
             if spec is None:
-                continue  # use_sim_time and other rclpy-owned parameters
+                continue  # another rclpy-owned parameter
+            if spec.read_only and self._started:
+                return (f'parameter {self._node.get_name()}.{spec.name!r} is read-only: set '
+                        f'it at start-up (--params-file or -p)')
             try:
-                value = spec.validate(parameter.value, node=self._node.get_name())
+                values[spec.name] = spec.validate(parameter.value, node=self._node.get_name(),
+                                                  ros_typed=True)
             except ParameterError as err:
-                if not self._started:
-                    raise
-                self._node.get_logger().error(str(err))
-                return SetParametersResult(successful=False, reason=str(err))
-            accepted.append((parameter.name, value))
+                return str(err)
+        try:
+            check_node(self._schema_node, values)
+        except ParameterError as err:
+            return str(err)
+        return ''
+
+    def _warn(self, parameters: list[rclpy.Parameter]) -> list[rclpy.Parameter]:
+        """Pre-set callback: log a refused run-time change as a WARN, whoever refuses it
+        (rclpy's type and range checks run before :meth:`_validate`)."""
         if self._started:
-            self.pending.extend(accepted)
+            reason = self._refusal(parameters)
+            if reason:
+                self._node.get_logger().warning(f'refused: {reason}')
+        return parameters
+
+    def _validate(self, parameters: Sequence[rclpy.Parameter]) -> SetParametersResult:
+        reason = self._refusal(parameters)
+        if reason:
+            if not self._started:
+                raise ParameterError(reason)
+            return SetParametersResult(successful=False, reason=reason)
+        if self._started:
+            self.pending.extend(
+                (p.name, self._specs[p.name].validate(p.value, ros_typed=True))
+                for p in parameters if p.name in self._specs)
         return SetParametersResult(successful=True)
 
     def apply_pending(self) -> bool:
@@ -174,6 +224,16 @@ def raw_publish(publisher: Any) -> Callable[[bytes], None]:
     return fast if callable(fast) else publisher.publish
 
 
+def steady_timer(node: Node, period_s: float, callback: Callable[[], Any]) -> Any:
+    """A timer of ``node`` on the steady (monotonic) clock, every ``period_s`` [s].
+
+    Housekeeping must not run on the node's ROS clock: with ``use_sim_time`` that clock
+    stands still until /clock arrives, and in lockstep the plant publishes /clock only
+    once it has started, which its housekeeping decides.
+    """
+    return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
 def make_executor() -> Any:
     """The executor every servo_sim process uses."""
     from rclpy.experimental import EventsExecutor
@@ -192,7 +252,7 @@ class Spinner:
         self.slice_s = slice_s
         self._node = node
         self._wake = Future()
-        self._timer = node.create_timer(slice_s, self.poke)
+        self._timer = steady_timer(node, slice_s, self.poke)
 
     def poke(self) -> None:
         """End the current slice (from a callback; a no-op between slices)."""

@@ -95,7 +95,11 @@ def test_a_bad_duration_is_refused(duration, tmp_path):
 
 
 @pytest.mark.parametrize('text, fragment', [
-    ('10:p_controller.kp=[', 'expected TICK:NODE.NAME=VALUE'),     # not YAML
+    ('10:p_controller.kp=[', "'[' is not a parameter value"),     # not YAML
+    # a value as rcl reads it: 30 is an integer, which the double parameter refuses
+    ('10:p_controller.kp=30', "parameter 'p_controller.kp': 30 (integer) is not allowed; "
+     "expected a finite number [V/V] (write 30.0: ROS reads 30 as an integer)"),
+    ('10:p_controller.kp=1_0', "parameter 'p_controller.kp': 1_0 (string) is not allowed"),
     ('ten:p_controller.kp=30.0', 'expected TICK:NODE.NAME=VALUE'),
     ('-5:p_controller.kp=30.0', 'expected TICK:NODE.NAME=VALUE with a tick >= 0'),
     ('10:p_controller=30.0', 'expected TICK:NODE.NAME=VALUE'),
@@ -113,9 +117,11 @@ def test_a_bad_set_is_refused_before_the_run(text, fragment):
 def test_a_good_set_is_parsed_and_validated():
     assert ScheduledChange.parse('1500:lead_compensator.enabled=true') == ScheduledChange(
         1500, 'lead_compensator', 'enabled', True)
-    change = ScheduledChange.parse('10:p_controller.kp=30')
-    assert change == ScheduledChange(10, 'p_controller', 'kp', 30.0)
-    assert change.value.__class__ is float
+    for spelling in ('30.0', '3e1', '+30.', '3.0E+1'):   # rcl's spellings of a double
+        change = ScheduledChange.parse(f'10:p_controller.kp={spelling}')
+        assert change == ScheduledChange(10, 'p_controller', 'kp', 30.0)
+        assert change.value.__class__ is float and change.target == 'p_controller.kp=30.0'
+    assert ScheduledChange.parse('5:encoder.counts_per_revolution=0x400').value == 1024
 
 
 @pytest.mark.parametrize('namespace', ['/1bad', 'a//b', 'x-y'])

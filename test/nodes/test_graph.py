@@ -112,6 +112,16 @@ def test_runtime_swap_equals_engine(mode, ros_env, tmp_path):
      "finite number in [1, 100000] [Hz] (and a double: ROS reads 0 as an integer)"),
     ('lead_compensator', ['-p', 'enabled:=maybe'],
      "'lead_compensator.enabled': maybe (string) is not allowed; expected true or false"),
+    # rcl's spellings: 1e999 is a string (out of the double range), 0x10 the integer 16
+    ('plant', ['-p', 'friction.bristle_stiffness:=1e999'],
+     "'plant.friction.bristle_stiffness': 1e999 (string) is not allowed; expected a finite "
+     "number in (0, inf) [N*m/rad]"),
+    ('plant', ['-p', 'gear_ratio:=0x10'], "'plant.gear_ratio': 16 (integer) is not allowed; "
+     "expected a finite number in [1, inf) [dimensionless] (write 16.0: ROS reads 16 as an "
+     "integer)"),
+    # a combination the plant refuses: sim time in real time, where nobody publishes /clock
+    ('plant', ['-p', 'use_sim_time:=true', '-p', 'mode:=realtime'],
+     "'plant.use_sim_time': true is not allowed with mode 'realtime'"),
     ('encoder', ['-p', 'counts_per_revolution:=-5'],
      "'encoder.counts_per_revolution': -5 is not allowed; expected an integer in [0, "),
 ])
@@ -136,7 +146,7 @@ def test_help_lists_the_parameters_and_starts_nothing(node, ros_env, tmp_path):
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith(f'usage: {node} [-h] [--ros-args')
     for spec in params_of(node).values():
-        assert f'  {spec.name} ({spec.type.__name__}, default {spec.shown_default}' in \
+        assert f'  {spec.name} ({spec.ros_type}, default {spec.shown_default}' in \
             done.stdout, spec.name
     assert list(tmp_path.iterdir()) == [] and done.stderr == ''
 
@@ -196,6 +206,63 @@ def test_bad_runtime_parameter_is_refused_and_node_keeps_running(ros_env):
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=10)
     assert proc.returncode == 0
+
+
+def test_refused_changes_are_warnings_and_closed_ranges_are_described(ros_env):
+    """A refused ``ros2 param set`` (by the schema, by rclpy's type check, by the range
+    rclpy itself enforces, read-only) is a WARN with the schema's one line, never an
+    ERROR; the node keeps running.  ``ros2 param describe`` shows closed ranges as
+    floating_point_range / integer_range (what rqt_reconfigure draws sliders from)."""
+    import rclpy
+    from rcl_interfaces.srv import DescribeParameters
+
+    from servo_sim.cli.experiment import set_remote_parameter
+    from servo_sim.nodes.runtime import make_executor, release, Spinner
+
+    proc = subprocess.Popen([exe('plant')], env=ros_env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    rclpy.init()
+    node = rclpy.create_node('test_client')
+    executor = make_executor()
+    executor.add_node(node)
+    spin = Spinner(executor, node, 0.05).spin
+    try:
+        refused = {
+            ('substeps', 0): "refused: parameter 'plant.substeps': 0 is not allowed; "
+                             "expected an integer in [1, 10000] [per tick]",
+            ('gear_ratio', 50): "refused: parameter 'plant.gear_ratio': 50 (integer) is not "
+                                "allowed; expected a finite number in [1, inf) "
+                                "[dimensionless] (write 50.0: ROS reads 50 as an integer)",
+            ('gear_ratio', 0.5): "refused: parameter 'plant.gear_ratio': 0.5 is not allowed",
+            ('rate_hz', 500.0): "refused: parameter plant.'rate_hz' is read-only",
+        }
+        for (name, value), _ in refused.items():
+            reason = set_remote_parameter(node, '/plant', name, value, spin=spin, timeout=30)
+            assert reason, (name, value)
+        client = node.create_client(DescribeParameters, '/plant/describe_parameters')
+        future = client.call_async(DescribeParameters.Request(
+            names=['rate_hz', 'substeps', 'gear_ratio', 'friction.model']))
+        while not future.done():
+            spin()
+        rate, substeps, gear, model = future.result().descriptors
+        assert [(r.from_value, r.to_value) for r in rate.floating_point_range] == \
+            [(1.0, 100000.0)]
+        assert [(r.from_value, r.to_value) for r in substeps.integer_range] == [(1, 10000)]
+        assert not gear.floating_point_range and gear.additional_constraints == \
+            'a finite number in [1, inf) [dimensionless]'
+        assert "one of 'none', 'lugre', 'coulomb_viscous'" in model.additional_constraints
+        assert set_remote_parameter(node, '/plant', 'substeps', 4, spin=spin) == ''
+        assert proc.poll() is None
+    finally:
+        release(executor, [node])
+        rclpy.try_shutdown()
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=10)
+    assert proc.returncode == 0, stderr
+    warnings = [ln for ln in stderr.splitlines() if '[WARN]' in ln]
+    for expected in refused.values():
+        assert sum(expected in ln for ln in warnings) == 1, (expected, stderr)
+    assert '[ERROR]' not in stderr, stderr
 
 
 def test_plant_parameters_take_effect_before_and_during_the_run(ros_env):
@@ -664,3 +731,137 @@ def test_a_non_finite_command_is_dropped_by_the_plant(ros_env):
                                (plant.theta_s, plant.omega_s), rtol=1e-12, atol=0)
     assert plant.theta_s > 0.0
     assert 'ignored a message on drive_command: effort[0] is nan, not a finite voltage' in stderr
+
+
+# -- use_sim_time ------------------------------------------------------------------------
+
+def test_a_sim_time_graph_runs_and_equals_the_engine(ros_env, tmp_path):
+    """``/**: use_sim_time: true`` (how ROS users set it): every node on /clock, which only
+    the plant publishes once it has started; the run completes and is the engine's."""
+    params = tmp_path / 'sim_time.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    use_sim_time: true\n'
+                      'experiment:\n  ros__parameters:\n    duration: 0.8\n'
+                      'plant:\n  ros__parameters:\n    friction:\n      model: lugre\n'
+                      'friction_compensator:\n  ros__parameters:\n    enabled: true\n')
+    out = tmp_path / 'bag'
+    done = run_experiment([str(params), '--out', str(out)], ros_env)
+    assert done.returncode == 0, done.stderr
+    _assert_equals_engine(out)
+    config = read_trace(out).config
+    assert {n: v['use_sim_time'] for n, v in config.items() if 'use_sim_time' in v} == \
+        dict.fromkeys(['plant', 'encoder', 'step_reference', 'p_controller',
+                       'lead_compensator', 'friction_compensator', 'recorder'], True)
+
+
+@pytest.mark.parametrize('node', ['plant', 'encoder', 'step_reference', 'p_controller',
+                                  'lead_compensator', 'friction_compensator', 'recorder'])
+def test_every_node_runs_with_use_sim_time(node, ros_env, tmp_path):
+    """``ros2 run servo_sim NODE --ros-args -p use_sim_time:=true``: the node comes up (its
+    parameter service answers), and the plant, given a loop, starts and publishes /clock;
+    SIGINT ends it with exit code 0."""
+    import rclpy
+    from rcl_interfaces.srv import GetParameters
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    from servo_sim.core.cdr import encode_joint_state
+    from servo_sim.nodes.recorder import stamp_of
+    from servo_sim.nodes.runtime import LOOP_QOS, make_executor, raw_publish, release, Spinner
+
+    extra = ['-p', f'output:={tmp_path / "bag"}'] if node == 'recorder' else []
+    proc = subprocess.Popen([exe(node), '--ros-args', '-p', 'use_sim_time:=true', *extra],
+                            env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
+    rclpy.init()
+    client_node = rclpy.create_node('test_sim_time')
+    executor = make_executor()
+    executor.add_node(client_node)
+    spinner = Spinner(executor, client_node, 0.05)
+    clocks: list[int] = []
+    try:
+        client = client_node.create_client(GetParameters, f'/{node}/get_parameters')
+        future = None
+        deadline = time.monotonic() + 30
+        while future is None or not future.done():
+            assert time.monotonic() < deadline and proc.poll() is None, 'no answer'
+            if future is None and client.service_is_ready():
+                future = client.call_async(GetParameters.Request(names=['use_sim_time']))
+            spinner.spin(future)
+        assert future.result().values[0].bool_value is True
+        if node == 'plant':  # the test is the loop: it answers every tick with 0 V
+            publish = raw_publish(client_node.create_publisher(JointState, 'drive_command',
+                                                               LOOP_QOS))
+            client_node.create_subscription(
+                Clock, '/clock', lambda data: clocks.append(stamp_of(data)), LOOP_QOS,
+                raw=True)
+            client_node.create_subscription(
+                JointState, 'joint_states', lambda data: publish(encode_joint_state(
+                    stamp_ns=stamp_of(data), names=('joint1',), position=(),
+                    effort=(0.0,))), LOOP_QOS, raw=True)
+            while len(clocks) < 50:
+                assert time.monotonic() < deadline + 30 and proc.poll() is None
+                spinner.spin()
+            assert clocks[:50] == [k * 1_000_000 for k in range(50)]
+    finally:
+        release(executor, [client_node])
+        rclpy.try_shutdown()
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=15)
+    assert proc.returncode == 0, stderr
+    assert 'Traceback' not in stderr
+
+
+# -- one plant, one set of motor constants ----------------------------------------------
+
+_MOTOR = ('    armature_resistance: 2.0\n    torque_constant: 0.08\n'
+          '    back_emf_constant: 0.08\n    gear_ratio: 50.0\n')
+
+
+def _motor_file(tmp_path: Path, name: str, compensator: str = '') -> Path:
+    path = tmp_path / f'{name}.yaml'
+    path.write_text('experiment:\n  ros__parameters:\n    duration: 1.0\n'
+                    f'plant:\n  ros__parameters:\n{_MOTOR}    rotor_inertia: 2e-5\n'
+                    '    friction:\n      model: lugre\n'
+                    'friction_compensator:\n  ros__parameters:\n    enabled: true\n'
+                    f'{compensator}')
+    return path
+
+
+def test_a_non_default_motor_runs_as_with_its_constants_written_twice(ros_env, tmp_path):
+    """The plant's constants reach the compensator: one file sets them for the plant only,
+    the other for both, and the two runs are the same run; the compensator with the default
+    motor's constants (the old behaviour) would be another."""
+    once, twice = _motor_file(tmp_path, 'once'), _motor_file(
+        tmp_path, 'twice', _MOTOR + '    inertia: 0.00042\n')
+    runs = {}
+    for path in (once, twice):
+        out = tmp_path / f'bag_{path.stem}'
+        done = run_experiment([str(path), '--out', str(out), '--single-process'], ros_env)
+        assert done.returncode == 0, done.stderr
+        assert 'mismatch' not in done.stderr, done.stderr
+        runs[path.stem] = read_trace(out)
+        _assert_equals_engine(out)
+        with BagReader(out) as reader:
+            assert reader.custom_data['servo_sim.model_mismatch'] == ''
+    np.testing.assert_array_equal(runs['once']['theta_s'], runs['twice']['theta_s'])
+    stale = {node: dict(values) for node, values in runs['once'].config.items()}
+    stale['friction_compensator'].update(defaults('friction_compensator'), enabled=True)
+    other = simulate(stale, ticks=len(runs['once']) - 1)
+    assert np.abs(other['theta_s'] - runs['once']['theta_s']).max() > 1e-4
+
+
+def test_a_deliberate_mismatch_is_run_and_reported(ros_env, tmp_path):
+    path = _motor_file(tmp_path, 'mismatch', '    gear_ratio: 60.0\n')
+    out = tmp_path / 'bag'
+    done = run_experiment([str(path), '--out', str(out), '--single-process'], ros_env)
+    assert done.returncode == 0, done.stderr
+    note = ('experiment: note: deliberate model mismatch (set for the compensator itself): '
+            'friction_compensator.gear_ratio = 60 (plant: 50)')
+    assert note in done.stderr.splitlines(), done.stderr
+    with BagReader(out) as reader:
+        assert reader.custom_data['servo_sim.model_mismatch'] == \
+            'friction_compensator.gear_ratio = 60 (plant: 50)'
+    config = read_trace(out).config
+    assert (config['plant']['gear_ratio'], config['friction_compensator']['gear_ratio']) == \
+        (50.0, 60.0)
+    _assert_equals_engine(out)
