@@ -11,9 +11,9 @@ line naming it, its value and what is allowed (exit 1).
 The run file (every parameter of every node) is written into the bag directory with the
 runner's own functions, so launch and ``experiment`` run the same configuration; the one
 difference is that the plant starts by itself (``autostart``) once the loop is connected.
-A lockstep run ends the launch by itself once the recorder has closed its bag (exit 0); a
-node that dies ends it with an error (exit 1); Ctrl-C stops every node quietly.  A
-real-time run records until Ctrl-C.
+A run ends the launch by itself once the recorder has closed its bag (exit 0): in lockstep
+after the last tick, in real time once the plant has finished and the loop is quiet.  A
+node that dies ends it with an error (exit 1); Ctrl-C stops every node quietly.
 
 Example: ros2 launch servo_sim servo.launch.py preset:=friction_compensated namespace:=joint2
 """
@@ -29,16 +29,16 @@ from launch_ros.actions import Node
 PACKAGE = 'servo_sim'
 
 
-def _on_exit(name, lockstep):
+def _on_exit(name, bag):
     """The on_exit of node ``name``: end the launch when the run is complete or the node
     died (servo_sim.launch_support.exit_action)."""
     from servo_sim.launch_support import exit_action, failure
 
     def on_exit(event, context):
-        action = exit_action(name, event.returncode, lockstep=lockstep,
-                             shutting_down=context.is_shutdown)
+        action = exit_action(name, event.returncode, shutting_down=context.is_shutdown)
         if action == 'complete':
-            return [Shutdown(reason='the recorder closed its bag: the run is complete')]
+            done = f'servo.launch.py: the run is complete, the recorder closed {bag}'
+            return [LogInfo(msg=done), Shutdown(reason=done)]
         if action == 'failed':
             raise RuntimeError(failure(name, event.returncode))
         return None
@@ -68,7 +68,7 @@ def launch_nodes(context):
             output='screen',
             emulate_tty=True,
             prefix=node.prefix,
-            on_exit=_on_exit(node.executable, run.lockstep),
+            on_exit=_on_exit(node.executable, run.bag),
         ))
     return actions
 

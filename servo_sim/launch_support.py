@@ -10,9 +10,8 @@ ROS install):
   runner's own functions (the same configuration ``experiment`` would run) and returns the
   nodes to start.
 * :func:`exit_action` decides what the launch does when a node exits: the recorder closing
-  its bag after a lockstep run ends the launch (exit 0); any node that exits on its own
-  with a non-zero code ends it with an error (exit 1); exits while the launch shuts down
-  are expected.
+  its bag at the end of the run ends the launch (exit 0); any other node that exits on its
+  own ends it with an error (exit 1); exits while the launch shuts down are expected.
 """
 
 from __future__ import annotations
@@ -168,6 +167,8 @@ def plan(values: Mapping[str, str]) -> Plan:
                      duration=run_duration(config, args['duration']),
                      mode=str(args['mode']) or None)
     run[PLANT]['autostart'] = True  # no runner here to call ~/start
+    # real time, where ticks are not counted: the recorder closes once the plant finished
+    run[RECORDER]['stop_when_finished'] = run[PLANT]['mode'] == 'realtime'
     if args['use_sim_time'] is not None:
         for node_values in run.values():
             if 'use_sim_time' in node_values:
@@ -188,13 +189,14 @@ def plan(values: Mapping[str, str]) -> Plan:
                 notes=notes)
 
 
-def exit_action(node: str, returncode: int, *, lockstep: bool, shutting_down: bool) -> str:
-    """What the launch does when ``node`` exits with ``returncode``: ``'complete'`` (end the
-    launch, exit 0), ``'failed'`` (end it with an error: :func:`failure`) or ``''`` (nothing:
-    an exit while the launch shuts down)."""
+def exit_action(node: str, returncode: int, *, shutting_down: bool) -> str:
+    """What the launch does when ``node`` exits with ``returncode``: ``'complete'`` (the
+    recorder closed its bag after the last tick, lockstep, or once the plant finished, real
+    time: end the launch, exit 0), ``'failed'`` (end it with an error: :func:`failure`) or
+    ``''`` (nothing: an exit while the launch shuts down)."""
     if shutting_down:
         return ''
-    if node == RECORDER and returncode == 0 and lockstep:
+    if node == RECORDER and returncode == 0:
         return 'complete'
     return 'failed'
 

@@ -41,7 +41,7 @@ from typing import Any, Union
 
 import yaml
 
-from servo_sim.errors import ParameterError
+from servo_sim.errors import one_line, ParameterError
 
 __all__ = ['FileValue', 'ParamsFile', 'dump', 'format_value', 'parse', 'parse_value', 'read',
            'ros_type', 'scalar_value', 'section_matches', 'spellings_table']
@@ -384,8 +384,12 @@ def parse_value(text: str) -> ParamValue:
         raise ParameterError(f'{text!r}: expected one YAML value')
     try:
         sections = _Parser(wrapped).run()
-    except (_Error, yaml.YAMLError) as err:
+    except _Error as err:
         raise ParameterError(f'{text!r} is not a parameter value: {err}') from err
+    except yaml.YAMLError as err:
+        problem = getattr(err, 'problem', None) or one_line(err)
+        raise ParameterError(f'{text!r} is not a parameter value: not valid YAML: '
+                             f'{problem}') from err
     return sections['n']['v'].value
 
 

@@ -342,6 +342,9 @@ _RECORDER = (
           choices=('zstd', 'lz4', 'none'), read_only=True),
     Param('stop_after_ticks', int, 0, 'ticks', 'Close the bag and exit once every loop topic '
           'holds this many distinct ticks (0: record until Ctrl-C).', low=0, read_only=True),
+    _b('stop_when_finished', False, 'Close the bag and exit once the plant reports finished '
+       '(its duration is over) and no loop message has come for 1 s (real time, where '
+       'ticks are not counted; the launch file sets it).'),
     Param('config_file', str, '', '', 'Parameter file of the run, embedded in the bag.',
           read_only=True),
     Param('preset', str, '', '', 'Preset name, embedded in the bag.', read_only=True),

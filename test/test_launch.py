@@ -150,8 +150,9 @@ def test_a_complete_lockstep_run_ends_the_launch(launch_file, tmp_path):
     _, actions = _run(launch_file, tmp_path, duration='0.5')
     nodes = _nodes(actions)
     done = _on_exit(nodes, 'recorder')(_event(0), Context({}))
-    assert [type(a).__name__ for a in done] == ['Shutdown']
-    assert 'run is complete' in done[0].kwargs['reason']
+    assert [type(a).__name__ for a in done] == ['LogInfo', 'Shutdown']
+    assert done[1].kwargs['reason'] == done[0].kwargs['msg'] == (
+        f'servo.launch.py: the run is complete, the recorder closed {tmp_path / "bag"}')
     # the others, stopped by that shutdown, exit quietly: nothing more happens
     for node in nodes:
         assert node.kwargs['on_exit'](_event(0), Context({}, is_shutdown=True)) is None
@@ -175,12 +176,19 @@ def test_a_node_that_dies_ends_the_launch_with_an_error(launch_file, tmp_path, n
                                f'complete (its log is above); stopping every node')
 
 
-def test_in_real_time_the_recorder_stops_only_with_the_launch(launch_file, tmp_path):
-    _, actions = _run(launch_file, tmp_path, mode='realtime')
+@pytest.mark.parametrize('mode, stops', [('lockstep', False), ('realtime', True)])
+def test_in_real_time_the_recorder_closes_once_the_plant_finished(launch_file, tmp_path, mode,
+                                                                  stops):
+    """Lockstep counts ticks (stop_after_ticks); real time ends on the plant's 'finished'
+    (stop_when_finished), so a real-time launch ends by itself too."""
+    from servo_sim.params import load_config
+    _, actions = _run(launch_file, tmp_path, mode=mode, duration='1')
+    recorder = load_config(tmp_path / 'bag' / 'params.yaml')['recorder']
+    assert recorder['stop_when_finished'] is stops
+    assert recorder['stop_after_ticks'] == (0 if stops else 1001)
     on_exit = _on_exit(_nodes(actions), 'recorder')
     assert on_exit(_event(0), Context({}, is_shutdown=True)) is None   # Ctrl-C: quiet
-    with pytest.raises(RuntimeError):
-        on_exit(_event(0), Context({}))                                 # on its own: not
+    assert type(on_exit(_event(0), Context({}))[-1]).__name__ == 'Shutdown'
 
 
 @pytest.mark.parametrize('relay_cpus, side_cpus', [('', ''), ('1', '0'), ('1', '0,1')])
@@ -213,6 +221,7 @@ def test_launch_file_configures_the_nodes_as_the_runner_does(launch_file, tmp_pa
     expected = Runner(name=name, config=config, out=tmp_path / 'bag', duration=duration,
                       mode=mode).config
     expected['plant']['autostart'] = True
+    expected['recorder']['stop_when_finished'] = mode == 'realtime'
     got = load_config(run_file)
     assert got == expected
     seconds = duration or config['experiment']['duration']

@@ -41,7 +41,7 @@ from servo_sim.core.metrics import StepInfo, step_metrics
 from servo_sim.errors import ExperimentError, ParameterError, ServoSimError
 from servo_sim.paramfile import format_value, parse_value
 from servo_sim.params import (EXPERIMENT, LOOP_NODES, PLANT, RECORDER, STEP_REFERENCE, Config,
-                              model_mismatches, params_of, tick_ns)
+                              check_combinations, model_mismatches, params_of, tick_ns)
 from servo_sim.presets import PRESETS, params_file_text, read, run_nodes
 
 #: topic -> minimum subscriptions the runner waits for (the recorder is one of them).
@@ -347,6 +347,10 @@ def run_config(config: Config, *, name: str, out: Path, duration: float,
     if mode:
         for node in LOOP_NODES:
             run[node]['mode'] = mode
+        try:
+            check_combinations(run)
+        except ParameterError as err:
+            raise ExperimentError(f'--mode {mode}: {err}') from err
     # lockstep: the recorder closes itself once it holds every tick; real time (where a
     # loaded node may skip ticks): the runner closes it once its output is quiet, which also
     # keeps the plant's final diagnostics (published right after the last tick) in the bag

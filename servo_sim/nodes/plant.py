@@ -39,6 +39,8 @@ from servo_sim.params import PLANT, seconds_to_ns, tick_ns
 _HOUSEKEEPING_S = 0.05
 #: The diagnostics message of a plant holding a tick (``hold_at_tick``; value ``tick``).
 HELD = 'held: waiting for hold_at_tick to change'
+#: The diagnostics message of a plant whose run is over (``duration`` reached).
+FINISHED = 'finished'
 _MATCH_TIMEOUT_S = 5.0
 _WINDOW = 5000
 
@@ -343,7 +345,7 @@ class PlantNode(Node):
             level=DiagnosticStatus.ERROR if self.stalled else DiagnosticStatus.OK,
             name=f'{self.get_name()}: servo loop', hardware_id=self.names[0],
             message=(HELD if self.held else 'stalled: waiting for drive_command' if self.stalled
-                     else 'finished' if self.done else 'running' if self.started
+                     else FINISHED if self.done else 'running' if self.started
                      else 'waiting to start'))
         status.values = [KeyValue(key='mode', value=self.params.values['mode'])] + [
             KeyValue(key=key, value=f'{value:g}') for key, value in stats.items()]

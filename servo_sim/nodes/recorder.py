@@ -36,6 +36,7 @@ from servo_sim import paramfile
 from servo_sim.errors import BagError, ServoSimError
 from servo_sim.nodes.runtime import (LATEST_QOS, main_for, RECORD_QOS, reject,
                                      SchemaParameters, steady_timer)
+from servo_sim.nodes.plant import FINISHED
 from servo_sim.params import config_from_file, model_mismatches, RECORDER
 
 #: Loop topics (relative names; /clock absolute) and their types: one message per tick each.
@@ -61,6 +62,8 @@ _STAMP = struct.Struct('<iI')
 _stamp_from = _STAMP.unpack_from
 #: How often the recorder looks for a loop topic with a second publisher [s].
 _CROWD_CHECK_S = 1.0
+#: stop_when_finished: how long the loop must be quiet after the plant finished [s].
+FINISH_QUIET_S = 1.0
 
 
 def stamp_of(data: bytes) -> int:
@@ -147,6 +150,10 @@ class RecorderNode(Node):
         self._ready_timer = steady_timer(self, 0.02, self._check_ready)
         self._crowded: set[int] = set()
         self._crowd_timer = steady_timer(self, _CROWD_CHECK_S, self._check_crowded)
+        self._finished_at = self._quiet_since = 0.0  # monotonic [s]; 0: not finished
+        self._loop_seen = 0
+        if values['stop_when_finished']:
+            self._finish_timer = steady_timer(self, 0.1, self._check_finished)
         self.get_logger().info(f'recording to {self.writer.path}')
 
     def _check_crowded(self) -> None:
@@ -193,6 +200,8 @@ class RecorderNode(Node):
             callback = partial(self._on_loop, channel)
         elif msg_type is ParameterEvent:
             callback = partial(self._on_parameter_event, channel)
+        elif msg_type is DiagnosticArray:
+            callback = partial(self._on_diagnostics, channel)
         else:
             callback = partial(self._on_stamped, channel)
         self._subs_by_channel[channel] = self.create_subscription(msg_type, topic, callback,
@@ -257,6 +266,39 @@ class RecorderNode(Node):
 
     def _on_stamped(self, channel: int, data: bytes) -> None:
         self._write_other(channel, data, lambda: stamp_of(data))
+
+    def _on_diagnostics(self, channel: int, data: bytes) -> None:
+        """Record a diagnostics message; with ``stop_when_finished`` note when the plant
+        reports its run finished."""
+        if not self._write_other(channel, data, lambda: stamp_of(data)):
+            return
+        if not self.params.values['stop_when_finished'] or self._finished_at:
+            return
+        try:
+            statuses = deserialize_message(data, DiagnosticArray).status
+        except RuntimeError:  # not CDR: recorded as it came, nothing to learn from it
+            return
+        if any(s.name.endswith(': servo loop') and s.message == FINISHED for s in statuses):
+            self._finished_at = time.monotonic()
+            self._loop_seen = self._loop_total()
+            self._quiet_since = self._finished_at
+
+    def _loop_total(self) -> int:
+        return sum(self._loop_counts.values()) + len(self._queue)
+
+    def _check_finished(self) -> None:
+        """``stop_when_finished``: close once the plant has finished and the loop has been
+        quiet for FINISH_QUIET_S (its last outputs trail the plant's last tick)."""
+        if not self._finished_at or self.writer.finished:
+            return
+        now, seen = time.monotonic(), self._loop_total()
+        if seen != self._loop_seen:
+            self._loop_seen, self._quiet_since = seen, now
+        elif now - self._quiet_since >= FINISH_QUIET_S:
+            self.get_logger().info('the plant has finished and the loop is quiet: closing the '
+                                   'bag')
+            self.close()
+            self.on_complete()
 
     def _write_other(self, channel: int, data: bytes, log_time: Callable[[], int]) -> bool:
         """Write a message of a topic that is not a loop topic, after the queued loop

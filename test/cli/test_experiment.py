@@ -359,3 +359,13 @@ def test_a_run_file_never_holds_the_plant(tmp_path):
     from servo_sim.params import load_config
     config = load_config(write_run_file(runner.config, name='backlash'))
     assert config['plant']['hold_at_tick'] == 0
+
+
+def test_realtime_mode_on_a_sim_time_file_is_refused_before_any_node_starts(tmp_path):
+    path = tmp_path / 'p.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    use_sim_time: true\n')
+    name, config = load(str(path))
+    with pytest.raises(ExperimentError, match="--mode realtime: parameter 'plant.use_sim_time':"
+                       " true is not allowed with mode 'realtime'"):
+        Runner(name=name, config=config, out=tmp_path / 'bag', mode='realtime')
+    assert not (tmp_path / 'bag').exists()

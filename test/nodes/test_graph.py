@@ -865,3 +865,37 @@ def test_a_deliberate_mismatch_is_run_and_reported(ros_env, tmp_path):
     assert (config['plant']['gear_ratio'], config['friction_compensator']['gear_ratio']) == \
         (50.0, 60.0)
     _assert_equals_engine(out)
+
+
+@pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
+def test_a_launched_graph_ends_by_itself_and_stops_quietly(mode, ros_env, tmp_path):
+    """The nodes as launch/servo.launch.py starts them (its run file, autostart): the
+    recorder closes the bag and exits 0 by itself, in lockstep after the last tick, in real
+    time once the plant has finished and the loop is quiet (the launch then shuts down);
+    SIGINT, what the shutdown sends, ends every other node with exit code 0."""
+    from servo_sim.launch_support import plan
+
+    run = plan({'preset': 'linear', 'mode': mode, 'duration': '1.0',
+                'output': str(tmp_path / 'bag')})
+    procs = {node.executable: subprocess.Popen(
+        [exe(node.executable), '--ros-args', '--params-file', str(run.params_file)],
+        env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        for node in run.nodes}
+    try:
+        assert procs['recorder'].wait(timeout=90) == 0, procs['recorder'].communicate()[1]
+        assert all(p.poll() is None for n, p in procs.items() if n != 'recorder')
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        codes = {}
+        for name, proc in procs.items():
+            _, stderr = proc.communicate(timeout=15)
+            codes[name] = proc.returncode
+            assert 'Traceback' not in stderr, (name, stderr)
+    assert codes == dict.fromkeys(procs, 0)
+    trace = read_trace(tmp_path / 'bag', strict=mode == 'lockstep')
+    assert trace.t_ns[-1] == 1_000_000_000
+    if mode == 'lockstep':
+        assert len(trace) == 1001
+        _assert_equals_engine(tmp_path / 'bag')
