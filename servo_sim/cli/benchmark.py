@@ -48,7 +48,7 @@ from servo_sim.params import PLANT, Config, tick_ns
 #: The runner waits this long for the recorder after the last tick (experiment's default is
 #: 120 s; a 5 s run drains in well under a second, so a stuck run fails sooner here).
 DRAIN_TIMEOUT_S = 30.0
-#: Goals printed next to the graph figures (SPEC §6 benchmarks; not enforced).
+#: Goals printed next to the graph figures (not enforced).
 GOAL_SINGLE_PROCESS = 5000.0
 GOAL_PROCESSES = 1000.0
 GOAL_FLOOR_RATIO = 1.5
@@ -440,7 +440,7 @@ def bench_model(report: Report, settings: Settings, config: Config, preset: str)
     diff = float(np.max(np.abs(trace2['theta_s'] - trace['theta_s'])))
     out.update(substeps=n, substeps_max_dtheta_s_rad=diff)
     report.row(f'substeps {n} vs {2 * n}: max |dtheta_s| over the run', f'{diff:.2e} rad', '',
-               '', 'SPEC: converged to <= 1e-6 rad')
+               '', 'goal: converged to <= 1e-6 rad')
 
 
 # -- 2. lockstep node graph ----------------------------------------------------------------
