@@ -36,6 +36,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from servo_sim._startup import interrupted
 from servo_sim.errors import one_line, ParameterError, ServiceTimeout, ServoSimError
 from servo_sim.bag.qos import LOOP_QOS as _BAG_LOOP_QOS
 from servo_sim.params import check_node, help_text, Param, Value, params_of
@@ -375,10 +376,13 @@ class StopRequest:
 
 
 def init(args: list[str] | None = None) -> StopRequest:
-    """``rclpy.init`` without rclpy's signal handlers; returns the stop flag it installs."""
+    """``rclpy.init`` without rclpy's signal handlers; returns the stop flag it installs
+    (already set if a Ctrl-C came while the executable was starting up)."""
+    early = signal.getsignal(signal.SIGINT)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopRequest()
     stop.install()
+    stop.requested = interrupted(early)
     return stop
 
 
@@ -405,6 +409,9 @@ def main_for(factory: type[Node], args: list[str] | None = None) -> int:
         return 0
     try:
         stop = init(args)
+    except KeyboardInterrupt:  # Ctrl-C before our handler was in place: a quiet stop
+        rclpy.try_shutdown()
+        return 0
     except RuntimeError as err:  # rcl's RCLError: bad --ros-args, in a multi-line text
         print(f'error: bad ROS arguments: {one_line(err)}', file=sys.stderr)
         return 2
