@@ -494,16 +494,8 @@ def spellings_table(spellings: Iterable[str] = DOC_SPELLINGS) -> str:
 
 def update_docs(path: str | Path) -> bool:
     """Rewrite the spellings table between the markers in ``path``; True if it changed."""
-    path = Path(path)
-    text = path.read_text()
-    head, begin, rest = text.partition(DOCS_BEGIN)
-    _, end, tail = rest.partition(DOCS_END)
-    if not (begin and end):
-        raise ParameterError(f'{path}: no {DOCS_BEGIN} ... {DOCS_END} markers')
-    new = f'{head}{DOCS_BEGIN}\n{spellings_table()}\n{DOCS_END}{tail}'
-    if new != text:
-        path.write_text(new)
-    return new != text
+    from servo_sim._docs import update_block
+    return update_block(path, DOCS_BEGIN, DOCS_END, spellings_table())
 
 
 if __name__ == '__main__':  # pragma: no cover

@@ -632,16 +632,8 @@ README_END = '<!-- PARAMETERS:END -->'
 def update_readme(path: str | Path) -> bool:
     """Rewrite the parameter table between its markers in ``path`` (docs/parameters.md);
     True if it changed."""
-    path = Path(path)
-    text = path.read_text()
-    head, begin, rest = text.partition(README_BEGIN)
-    _, end, tail = rest.partition(README_END)
-    if not (begin and end):
-        raise ParameterError(f'{path}: no {README_BEGIN} ... {README_END} markers')
-    new = f'{head}{README_BEGIN}\n{markdown_table()}\n{README_END}{tail}'
-    if new != text:
-        path.write_text(new)
-    return new != text
+    from servo_sim._docs import update_block
+    return update_block(path, README_BEGIN, README_END, markdown_table())
 
 
 if __name__ == '__main__':  # pragma: no cover

@@ -7,9 +7,10 @@ output), ``~`` for null and empty mappings, ``[]`` for empty sequences.
 
 from __future__ import annotations
 
-import math
 import re
 from typing import Any, List, Mapping
+
+from servo_sim.paramfile import format_value
 
 __all__ = ['dump_yaml', 'scalar']
 
@@ -42,16 +43,8 @@ def scalar(value: Any) -> str:
     """Return the YAML text of a scalar (None, bool, int, float or str)."""
     if value is None:
         return '~'
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return '.nan'
-        if math.isinf(value):
-            return '.inf' if value > 0 else '-.inf'
-        return repr(value)
+    if isinstance(value, (bool, int, float)):
+        return format_value(value)  # true, 42, 1e-05, .inf: what rcl and yaml-cpp read back
     text = str(value)
     if _PLAIN_RE.fullmatch(text) and text.lower() not in _RESERVED:
         return text

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 BIN = Path(sys.executable).parent
 
@@ -44,3 +49,39 @@ def alive(pid: int) -> bool:
     except OSError:
         return False
     return stat.rsplit(')', 1)[1].split()[0] != 'Z'
+
+
+@dataclass
+class NodeUnderTest:
+    """A node process and the test's own rclpy node beside it (see :func:`node_under_test`);
+    ``stderr`` holds the process's log once it has been stopped."""
+
+    proc: subprocess.Popen
+    client: Any
+    spinner: Any
+    stderr: str = ''
+
+
+@contextmanager
+def node_under_test(command: list[str], env: dict[str, str], *,
+                    client: str = 'test_client') -> Iterator[NodeUnderTest]:
+    """Start ``command`` (a node process) and an rclpy node ``client`` with an executor and
+    a Spinner of 0.05-s slices; at the end tear the client down, then SIGINT the process
+    and collect its log (its exit code is the test's to check)."""
+    import rclpy
+
+    from servo_sim.nodes.runtime import make_executor, release, Spinner
+    proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    rclpy.init()
+    node = rclpy.create_node(client)
+    executor = make_executor()
+    executor.add_node(node)
+    under = NodeUnderTest(proc, node, Spinner(executor, node, 0.05))
+    try:
+        yield under
+    finally:
+        release(executor, [node])
+        rclpy.try_shutdown()
+        proc.send_signal(signal.SIGINT)
+        _, under.stderr = proc.communicate(timeout=15)

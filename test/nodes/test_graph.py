@@ -20,7 +20,7 @@ from servo_sim.core.engine import Change, simulate
 from servo_sim.params import defaults
 from servo_sim.presets import PRESETS
 
-from graph_support import alive, children_of, exe, run_experiment
+from graph_support import alive, children_of, exe, node_under_test, run_experiment
 
 #: every tick, rad (SPEC §6: the graph reproduces the engine to 1e-9 rad)
 EXACT = 1e-9
@@ -173,20 +173,12 @@ def test_bad_parameter_file_names_the_parameter(ros_env, tmp_path):
 
 
 def test_bad_runtime_parameter_is_refused_and_node_keeps_running(ros_env):
-    import rclpy
     from rcl_interfaces.srv import GetParameters
 
     from servo_sim.cli.experiment import set_remote_parameter
-    from servo_sim.nodes.runtime import make_executor, release, Spinner
 
-    proc = subprocess.Popen([exe('lead_compensator')], env=ros_env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    rclpy.init()
-    node = rclpy.create_node('test_client')
-    executor = make_executor()
-    executor.add_node(node)
-    spin = Spinner(executor, node, 0.05).spin
-    try:
+    with node_under_test([exe('lead_compensator')], ros_env) as under:
+        node, spin = under.client, under.spinner.spin
         reason = set_remote_parameter(node, '/lead_compensator', 't2', -1.0, spin=spin,
                                       timeout=30)
         assert 't2' in reason and '-1' in reason
@@ -198,14 +190,9 @@ def test_bad_runtime_parameter_is_refused_and_node_keeps_running(ros_env):
         while not future.done():
             spin()
         assert future.result().values[0].double_value == defaults('lead_compensator')['t2']
-        assert proc.poll() is None
+        assert under.proc.poll() is None
         assert set_remote_parameter(node, '/lead_compensator', 't2', 0.02, spin=spin) == ''
-    finally:
-        release(executor, [node])
-        rclpy.try_shutdown()
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=10)
-    assert proc.returncode == 0
+    assert under.proc.returncode == 0, under.stderr
 
 
 def test_refused_changes_are_warnings_and_closed_ranges_are_described(ros_env):
@@ -213,29 +200,21 @@ def test_refused_changes_are_warnings_and_closed_ranges_are_described(ros_env):
     rclpy itself enforces, read-only) is a WARN with the schema's one line, never an
     ERROR; the node keeps running.  ``ros2 param describe`` shows closed ranges as
     floating_point_range / integer_range (what rqt_reconfigure draws sliders from)."""
-    import rclpy
     from rcl_interfaces.srv import DescribeParameters
 
     from servo_sim.cli.experiment import set_remote_parameter
-    from servo_sim.nodes.runtime import make_executor, release, Spinner
 
-    proc = subprocess.Popen([exe('plant')], env=ros_env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
-    rclpy.init()
-    node = rclpy.create_node('test_client')
-    executor = make_executor()
-    executor.add_node(node)
-    spin = Spinner(executor, node, 0.05).spin
-    try:
-        refused = {
-            ('substeps', 0): "refused: parameter 'plant.substeps': 0 is not allowed; "
-                             "expected an integer in [1, 10000] [per tick]",
-            ('gear_ratio', 50): "refused: parameter 'plant.gear_ratio': 50 (integer) is not "
-                                "allowed; expected a finite number in [1, inf) "
-                                "[dimensionless] (write 50.0: ROS reads 50 as an integer)",
-            ('gear_ratio', 0.5): "refused: parameter 'plant.gear_ratio': 0.5 is not allowed",
-            ('rate_hz', 500.0): "refused: parameter plant.'rate_hz' is read-only",
-        }
+    refused = {
+        ('substeps', 0): "refused: parameter 'plant.substeps': 0 is not allowed; "
+                         "expected an integer in [1, 10000] [per tick]",
+        ('gear_ratio', 50): "refused: parameter 'plant.gear_ratio': 50 (integer) is not "
+                            "allowed; expected a finite number in [1, inf) "
+                            "[dimensionless] (write 50.0: ROS reads 50 as an integer)",
+        ('gear_ratio', 0.5): "refused: parameter 'plant.gear_ratio': 0.5 is not allowed",
+        ('rate_hz', 500.0): "refused: parameter plant.'rate_hz' is read-only",
+    }
+    with node_under_test([exe('plant')], ros_env) as under:
+        node, spin = under.client, under.spinner.spin
         for (name, value), _ in refused.items():
             reason = set_remote_parameter(node, '/plant', name, value, spin=spin, timeout=30)
             assert reason, (name, value)
@@ -252,17 +231,12 @@ def test_refused_changes_are_warnings_and_closed_ranges_are_described(ros_env):
             'a finite number in [1, inf) [dimensionless]'
         assert "one of 'none', 'lugre', 'coulomb_viscous'" in model.additional_constraints
         assert set_remote_parameter(node, '/plant', 'substeps', 4, spin=spin) == ''
-        assert proc.poll() is None
-    finally:
-        release(executor, [node])
-        rclpy.try_shutdown()
-        proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=10)
-    assert proc.returncode == 0, stderr
-    warnings = [ln for ln in stderr.splitlines() if '[WARN]' in ln]
+        assert under.proc.poll() is None
+    assert under.proc.returncode == 0, under.stderr
+    warnings = [ln for ln in under.stderr.splitlines() if '[WARN]' in ln]
     for expected in refused.values():
-        assert sum(expected in ln for ln in warnings) == 1, (expected, stderr)
-    assert '[ERROR]' not in stderr, stderr
+        assert sum(expected in ln for ln in warnings) == 1, (expected, under.stderr)
+    assert '[ERROR]' not in under.stderr, under.stderr
 
 
 def test_plant_parameters_take_effect_before_and_during_the_run(ros_env):
@@ -270,43 +244,36 @@ def test_plant_parameters_take_effect_before_and_during_the_run(ros_env):
     once); a ``duration`` shorter than the time run so far ends the run at the next tick
     (the test sees that within two ticks of its set: the answer may trail the plant).
     The test node is the loop: it answers every tick with a command."""
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
 
     from servo_sim.cli.experiment import set_remote_parameter
     from servo_sim.core.cdr import encode_joint_state
     from servo_sim.nodes.recorder import stamp_of
-    from servo_sim.nodes.runtime import LATEST_QOS, LOOP_QOS, make_executor, release, Spinner
+    from servo_sim.nodes.runtime import LATEST_QOS, LOOP_QOS
 
-    proc = subprocess.Popen([exe('plant'), '--ros-args', '-p', 'autostart:=false'],
-                            env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)
-    rclpy.init()
-    node = rclpy.create_node('test_loop')
-    executor = make_executor()
-    executor.add_node(node)
-    spinner = Spinner(executor, node, 0.05)
     ticks: list[int] = []
     states: list[str] = []
-    pub = node.create_publisher(JointState, 'drive_command', LOOP_QOS)
+    with node_under_test([exe('plant'), '--ros-args', '-p', 'autostart:=false'], ros_env,
+                         client='test_loop') as under:
+        node, spinner, proc = under.client, under.spinner, under.proc
+        pub = node.create_publisher(JointState, 'drive_command', LOOP_QOS)
 
-    def answer(data: bytes) -> None:
-        ticks.append(stamp_of(data))
-        pub.publish(encode_joint_state(stamp_ns=ticks[-1], names=('joint1',), position=(),
-                                       effort=(1.0,)))
-    node.create_subscription(JointState, 'joint_states', answer, LOOP_QOS, raw=True)
-    node.create_subscription(DiagnosticArray, 'diagnostics',
-                             lambda msg: states.extend(s.message for s in msg.status),
-                             LATEST_QOS)
+        def answer(data: bytes) -> None:
+            ticks.append(stamp_of(data))
+            pub.publish(encode_joint_state(stamp_ns=ticks[-1], names=('joint1',),
+                                           position=(), effort=(1.0,)))
+        node.create_subscription(JointState, 'joint_states', answer, LOOP_QOS, raw=True)
+        node.create_subscription(DiagnosticArray, 'diagnostics',
+                                 lambda msg: states.extend(s.message for s in msg.status),
+                                 LATEST_QOS)
 
-    def spin_until(condition: Any, what: str) -> None:
-        deadline = time.monotonic() + 30
-        while not condition():
-            assert time.monotonic() < deadline, f'timed out waiting for {what}'
-            assert proc.poll() is None, 'the plant died'
-            spinner.spin()
-    try:
+        def spin_until(condition: Any, what: str) -> None:
+            deadline = time.monotonic() + 30
+            while not condition():
+                assert time.monotonic() < deadline, f'timed out waiting for {what}'
+                assert proc.poll() is None, 'the plant died'
+                spinner.spin()
         spin_until(lambda: pub.get_subscription_count() > 0
                    and node.count_publishers('joint_states') > 0, 'the plant')
         assert set_remote_parameter(node, '/plant', 'autostart', True, spin=spinner.spin,
@@ -319,11 +286,7 @@ def test_plant_parameters_take_effect_before_and_during_the_run(ros_env):
         # the change counts at the plant's next tick; its answer may be one tick behind
         assert at_set <= ticks[-1] // 1_000_000 <= at_set + 2
         assert ticks == [k * 1_000_000 for k in range(len(ticks))]
-    finally:
-        release(executor, [node])
-        rclpy.try_shutdown()
-        proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=10)
+    stderr = under.stderr
     assert proc.returncode == 0, stderr
     assert f'finished {len(ticks) - 1} ticks' in stderr
 
@@ -759,26 +722,19 @@ def test_every_node_runs_with_use_sim_time(node, ros_env, tmp_path):
     """``ros2 run servo_sim NODE --ros-args -p use_sim_time:=true``: the node comes up (its
     parameter service answers), and the plant, given a loop, starts and publishes /clock;
     SIGINT ends it with exit code 0."""
-    import rclpy
     from rcl_interfaces.srv import GetParameters
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
     from servo_sim.core.cdr import encode_joint_state
     from servo_sim.nodes.recorder import stamp_of
-    from servo_sim.nodes.runtime import LOOP_QOS, make_executor, raw_publish, release, Spinner
+    from servo_sim.nodes.runtime import LOOP_QOS, raw_publish
 
     extra = ['-p', f'output:={tmp_path / "bag"}'] if node == 'recorder' else []
-    proc = subprocess.Popen([exe(node), '--ros-args', '-p', 'use_sim_time:=true', *extra],
-                            env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)
-    rclpy.init()
-    client_node = rclpy.create_node('test_sim_time')
-    executor = make_executor()
-    executor.add_node(client_node)
-    spinner = Spinner(executor, client_node, 0.05)
     clocks: list[int] = []
-    try:
+    with node_under_test([exe(node), '--ros-args', '-p', 'use_sim_time:=true', *extra],
+                         ros_env, client='test_sim_time') as under:
+        client_node, spinner, proc = under.client, under.spinner, under.proc
         client = client_node.create_client(GetParameters, f'/{node}/get_parameters')
         future = None
         deadline = time.monotonic() + 30
@@ -802,13 +758,8 @@ def test_every_node_runs_with_use_sim_time(node, ros_env, tmp_path):
                 assert time.monotonic() < deadline + 30 and proc.poll() is None
                 spinner.spin()
             assert clocks[:50] == [k * 1_000_000 for k in range(50)]
-    finally:
-        release(executor, [client_node])
-        rclpy.try_shutdown()
-        proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=15)
-    assert proc.returncode == 0, stderr
-    assert 'Traceback' not in stderr
+    assert proc.returncode == 0, under.stderr
+    assert 'Traceback' not in under.stderr
 
 
 # -- one plant, one set of motor constants ----------------------------------------------
