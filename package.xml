@@ -23,6 +23,8 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- servo_benchmark's model-core baselines (servo_sim.core.reference: solve_ivp) -->
+  <exec_depend>python3-scipy</exec_depend>
   <!-- python3-mcap is not a standard rosdep key: the mcap library is installed with pip
        from requirements.txt (scripts/bootstrap.sh does it); it brings zstandard and lz4,
        which servo_sim.bag imports for chunk compression. -->
@@ -35,6 +37,7 @@
   <!-- test/test_flake8.py runs flake8 (pinned in requirements.txt) -->
   <test_depend>ament_flake8</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

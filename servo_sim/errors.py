@@ -43,3 +43,7 @@ class ReportError(ServoSimError):
 
 class ServiceTimeout(ServoSimError, TimeoutError):
     """A service did not appear, or did not answer, in time."""
+
+
+class SolverError(ServoSimError):
+    """The solve_ivp reference (servo_sim.core.reference) failed to integrate a tick."""

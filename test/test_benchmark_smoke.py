@@ -66,7 +66,8 @@ def test_benchmark_quick_prints_every_section(tmp_path: Path) -> None:
 
     data = json.loads(out.read_text())
     model = data['model_core']
-    for key in ('simulate_x_realtime', 'euler_x_realtime', 'plant_advance_us_mean',
+    for key in ('simulate_x_realtime', 'solve_ivp_x_realtime', 'control_x_realtime',
+                'engine_max_dtheta_s_vs_reference_rad', 'plant_advance_us_mean',
                 'substeps_max_dtheta_s_rad'):
         assert _finite(model[key]), (key, model[key])
     graph = data['graph']

@@ -38,12 +38,14 @@
     autostart: false
     stall_timeout: 5.0
     hold_at_tick: 0
+    use_sim_time: false
 /**/encoder:
   ros__parameters:
     rate_hz: 1000.0
     mode: lockstep
     joint_name: joint1
     counts_per_revolution: 0
+    use_sim_time: false
 /**/step_reference:
   ros__parameters:
     rate_hz: 1000.0
@@ -51,6 +53,7 @@
     joint_name: joint1
     amplitude: 1.0
     step_time: 0.5
+    use_sim_time: false
 /**/p_controller:
   ros__parameters:
     rate_hz: 1000.0
@@ -59,6 +62,7 @@
     kp: 150.0
     input_gain: 4.0
     feedback_gain: 4.0
+    use_sim_time: false
 /**/lead_compensator:
   ros__parameters:
     rate_hz: 1000.0
@@ -67,6 +71,7 @@
     enabled: true
     t1: 0.036
     t2: 0.01
+    use_sim_time: false
 /**/friction_compensator:
   ros__parameters:
     rate_hz: 1000.0
@@ -81,6 +86,7 @@
     torque_constant: 0.0603
     back_emf_constant: 0.0603
     gear_ratio: 100.0
+    use_sim_time: false
 /**/experiment:
   ros__parameters:
     duration: 5.0
@@ -89,5 +95,7 @@
     output: bags/backlash_compensated
     compression: zstd
     stop_after_ticks: 5001
+    stop_when_finished: false
     config_file: bags/backlash_compensated/params.yaml
     preset: backlash_compensated
+    use_sim_time: false

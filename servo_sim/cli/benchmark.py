@@ -5,9 +5,10 @@
 
 Sections (README.md, "What each figure means", explains every figure):
 
-1. model core: ``engine.simulate`` of the preset in multiples of real time next to a plain
-   forward-Euler plant (Python floats, ``plant.friction_torque``) with a step small enough
-   for the LuGre bristle relaxation; ``Plant.advance`` alone; substeps N vs 2N convergence.
+1. model core: ``engine.simulate`` of the preset in multiples of real time next to what a
+   user would pick instead, each at the loosest tolerance that reaches 1e-6 rad of theta_s:
+   scipy ``solve_ivp`` (LSODA, hybrid modes at located events: servo_sim.core.reference)
+   and python-control's ``input_output_response``; ``Plant.advance`` alone; substeps N vs 2N.
 2. lockstep node graph with the recorder (separate processes, single process): ticks per
    wall-clock second of the loop phase next to the floor ring (same hops, no model work).
 3. real-time mode at 1 kHz: deadline misses, period and loop latency from the plant's
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib.util
 import json
 import math
 import os
@@ -41,8 +43,7 @@ import numpy as np
 
 from servo_sim.cli.experiment import SIDE_NODES
 from servo_sim.core import engine
-from servo_sim.core.plant import (Plant, damping, drive_voltage, dynamics, friction_torque,
-                                  inertia, play, stribeck_curve)
+from servo_sim.core.plant import Plant, drive_voltage, dynamics, play
 from servo_sim.params import PLANT, Config, tick_ns
 
 #: The runner waits this long for the recorder after the last tick (experiment's default is
@@ -60,7 +61,7 @@ class Settings:
 
     quick: bool
     repeat: int               #: repetitions of each timed measurement (best is reported)
-    euler_ticks: int          #: forward-Euler baseline window [ticks after the step]
+    baseline_ticks: int       #: model-core baselines' window [ticks after the step]
     graph_duration: float     #: sim seconds of each node-graph run
     realtime_duration: float  #: wall seconds of each real-time measurement
     recorder_ticks: int       #: ticks of messages written by the BagWriter measurement
@@ -69,8 +70,8 @@ class Settings:
     def of(cls, quick: bool, repeat: int | None) -> 'Settings':
         """Quick smoke sizes or the full run."""
         if quick:
-            return cls(True, repeat or 1, 1, 0.5, 2.0, 1000)
-        return cls(False, repeat or 3, 20, 5.0, 5.0, 5000)
+            return cls(True, repeat or 1, 10, 0.5, 2.0, 1000)
+        return cls(False, repeat or 3, 300, 5.0, 5.0, 5000)
 
 
 # -- output ------------------------------------------------------------------------------
@@ -196,116 +197,67 @@ def _retry(what: str, attempt: Callable[[], Any], tries: int = 2) -> Any:
 # -- 1. model core -------------------------------------------------------------------------
 
 
-class EulerPlant:
-    """Forward-Euler plant with Python floats: the plain baseline of the model core.
+#: theta_s accuracy the baselines must reach, as the engine does [rad]
+ACCURACY = 1e-6
+#: relative tolerances tried for the solve_ivp baseline, loosest first
+RTOL_LADDER = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9)
 
-    The derivative is :func:`servo_sim.core.plant.dynamics` written with floats (the friction
-    moment from :func:`servo_sim.core.plant.friction_torque`), ``substeps`` equal explicit
-    steps per tick; drive voltage, current limit and backlash as the Plant does them.
+
+def _step_tick(trace: engine.Trace) -> int:
+    """First tick of the step if the run is at rest with zero input before it, else 0.
+
+    At rest the plant's state is its initial state exactly, so a baseline started there
+    from the initial state follows the same trajectory.
     """
-
-    def __init__(self, params: Mapping[str, Any], substeps: int) -> None:
-        self.params = dict(params)
-        self.substeps = substeps
-        p = self.params
-        if not p['armature_inductance'] > 0.0:
-            raise ValueError('the Euler baseline needs armature_inductance > 0')
-        self.i = self.omega_m = self.z = self.omega_s = 0.0
-        self.theta_s = float(p['initial_position'])
-        self.theta_m = self.theta_s * p['gear_ratio']
-
-    def derivative(self, i: float, w: float, z: float, u: float,
-                   m_r: float) -> tuple[float, float, float, float]:
-        """(di, domega, dtheta, dz)/dt with floats; equals ``plant.dynamics``."""
-        p = self.params
-        m_f, dz = friction_torque(w, z, p)
-        di = (u - p['armature_resistance'] * i - p['back_emf_constant'] * w) \
-            / p['armature_inductance']
-        dw = (p['torque_constant'] * i - m_r - m_f - damping(p) * w) / inertia(p)
-        return di, dw, w, dz
-
-    def advance(self, u_cmd: float, dt_ns: int, disturbance: float = 0.0) -> None:
-        """Hold ``u_cmd`` [V] over ``dt_ns`` [ns] with ``substeps`` Euler steps."""
-        p = self.params
-        u = drive_voltage(u_cmd, p)
-        m_r = p['load_torque'] + disturbance
-        h = dt_ns * 1e-9 / self.substeps
-        r, l_a, km, ke = (p['armature_resistance'], p['armature_inductance'],
-                          p['torque_constant'], p['back_emf_constant'])
-        inv_j, b = 1.0 / inertia(p), damping(p)
-        gear = p['gear_ratio']
-        half = p['backlash.half_width'] if p['backlash.enabled'] else -1.0
-        imax = p['saturation.current_limit'] if p['saturation.enabled'] else 0.0
-        i, w, th, z = self.i, self.omega_m, self.theta_m, self.z
-        th_s, w_s = self.theta_s, self.omega_s
-        for _ in range(self.substeps):
-            m_f, dz = friction_torque(w, z, p)
-            di = (u - r * i - ke * w) / l_a
-            dw = (km * i - m_r - m_f - b * w) * inv_j
-            th += h * w
-            i += h * di
-            w += h * dw
-            z += h * dz
-            if imax > 0.0 and abs(i) > imax:
-                i = math.copysign(imax, i)
-            th_g = th / gear
-            if half < 0.0:
-                th_s, w_s = th_g, w / gear
-            else:
-                th_s, dragged = play(th_g, th_s, half)
-                w_s = w / gear if dragged else 0.0
-        self.i, self.omega_m, self.theta_m, self.z = i, w, th, z
-        self.theta_s, self.omega_s = th_s, w_s
+    ref = trace['reference']
+    first = int(np.argmax(ref != 0.0)) if np.any(ref != 0.0) else 0
+    signals = trace.signals
+    at_rest = all(not np.any(signals[name][:first + 1]) for name in
+                  ('theta_s', 'omega_m', 'current')) and not np.any(signals['u_drive'][:first])
+    return first if at_rest else 0
 
 
-@dataclass(frozen=True)
-class EulerStep:
-    """The Euler step chosen for the preset and the bounds it satisfies."""
-
-    h: float                 #: step [s]
-    substeps: int            #: steps per tick
-    omega_max: float         #: largest |omega_m| of the reference run x margin [rad/s]
-    relaxation_rate: float   #: a_max = lambda_0 omega_max / g(omega_max) [1/s]
-    h_presliding: float      #: stability bound of the presliding spring-damper [s]
-    h_electrical: float      #: stability bound of the armature circuit [s]
-
-
-def euler_step(params: Mapping[str, Any], omega_max: float, ts_ns: int) -> EulerStep:
-    """Pick the forward-Euler step for ``params`` (see README.md, "Euler baseline").
-
-    Forward Euler on dz/dt = omega - a z (a = lambda_0 |omega| / g(omega), the bristle
-    relaxation rate) multiplies z by (1 - h a): stable for h a < 2, monotone (z does not
-    overshoot its steady state g/lambda_0) for h a <= 1; we take h a_max <= 1 with a_max at
-    the run's largest speed.  The presliding spring (omega_n = sqrt(lambda_0/J), damping
-    lambda_1 + B) needs h < (lambda_1 + B)/lambda_0, the armature h < 2 L/R; h is the tick
-    divided by an integer number of steps, below all three bounds (the last two halved).
-    """
-    omega = 1.1 * omega_max
-    lam0 = params['friction.bristle_stiffness']
-    lugre = params['friction.model'] == 'lugre'
-    rate = lam0 * omega / stribeck_curve(omega, params) if lugre else 0.0
-    c = damping(params) + params['friction.viscous']
-    h_pre = (params['friction.bristle_damping'] + c) / lam0 if lugre else math.inf
-    h_el = 2.0 * params['armature_inductance'] / params['armature_resistance']
-    bound = min(1.0 / rate if rate > 0 else math.inf, 0.5 * h_pre, 0.5 * h_el)
-    ts = ts_ns * 1e-9
-    steps = max(1, math.ceil(ts / bound))
-    return EulerStep(ts / steps, steps, omega, rate, h_pre, h_el)
+def _time_reference(params: Mapping[str, Any], commands: np.ndarray, ts: int,
+                    rtol: float) -> tuple[float, np.ndarray]:
+    """Wall time [s] and theta_s [rad] of the solve_ivp reference (LSODA, events) driven by
+    ``commands`` [V], at ``rtol`` (absolute tolerances scaled with it)."""
+    from servo_sim.core import reference
+    atol = tuple(a * rtol / reference.RTOL for a in reference.ATOL)
+    start = time.perf_counter()
+    theta, _ = reference.reference_theta_s(params, commands, ts, rtol=rtol, atol=atol)
+    return time.perf_counter() - start, theta
 
 
-def _derivative_check(params: Mapping[str, Any]) -> float:
-    """Largest relative difference of EulerPlant.derivative vs plant.dynamics (states)."""
-    plant = EulerPlant(params, 1)
-    worst = 0.0
-    rng = random.Random(1)
-    for _ in range(20):
-        i, w, z, u = (rng.uniform(-5, 5), rng.uniform(-300, 300), rng.uniform(-2e-6, 2e-6),
-                      rng.uniform(-20, 20))
-        ours = plant.derivative(i, w, z, u, params['load_torque'])
-        ref = dynamics(0.0, [i, w, 0.0, z], [u], params)
-        for a, b in zip(ours, ref):
-            worst = max(worst, abs(a - b) / max(abs(b), 1e-12))
-    return worst
+def _time_control(params: Mapping[str, Any], commands: np.ndarray, ts: int,
+                  rtol: float) -> tuple[float, np.ndarray]:
+    """Wall time [s] and theta_s [rad] of python-control's ``input_output_response`` of
+    ``control.nlsys(plant.dynamics)``, one call per tick (Radau at ``rtol``; no events: the
+    current limit clips at tick ends, backlash is applied to the tick-end gear angle)."""
+    import control
+    p = dict(params)
+    system = control.nlsys(lambda t, x, u, q: dynamics(t, x, u, q), None, inputs=2, states=4,
+                           params=p)
+    from servo_sim.core import reference
+    atol = [a * rtol / reference.RTOL for a in reference.ATOL]
+    gear, half = p['gear_ratio'], p['backlash.half_width'] if p['backlash.enabled'] else -1.0
+    imax = p['saturation.current_limit'] if p['saturation.enabled'] else 0.0
+    x = np.array([0.0, 0.0, p['initial_position'] * gear, 0.0])
+    theta_s = float(p['initial_position'])
+    out = np.empty(len(commands))
+    out[0] = theta_s
+    span = [0.0, ts * 1e-9]
+    start = time.perf_counter()
+    for k, u_cmd in enumerate(commands[:-1]):
+        u = drive_voltage(float(u_cmd), p)
+        resp = control.input_output_response(
+            system, span, [[u, u], [0.0, 0.0]], x, solve_ivp_method='Radau',
+            solve_ivp_kwargs={'rtol': rtol, 'atol': atol})
+        x = resp.states[:, -1]
+        if imax > 0.0 and abs(x[0]) > imax:
+            x[0] = math.copysign(imax, x[0])
+        theta_s = play(x[2] / gear, theta_s, half)[0] if half >= 0.0 else x[2] / gear
+        out[k + 1] = theta_s
+    return time.perf_counter() - start, out
 
 
 def _time_simulate(config: Config, repeat: int) -> tuple[float, engine.Trace]:
@@ -317,42 +269,6 @@ def _time_simulate(config: Config, repeat: int) -> tuple[float, engine.Trace]:
         best = min(best, time.perf_counter() - start)
     assert trace is not None
     return best, trace
-
-
-def _euler_window(config: Config, trace: engine.Trace, step: EulerStep,
-                  ticks: int) -> tuple[int, int, float, float, float]:
-    """Run the loop with the Euler plant over ``ticks`` ticks from the step.
-
-    Returns (first tick, ticks run, wall [s], max |theta_s - simulate's theta_s| and max
-    |theta_m - simulate's theta_m| / gear ratio [rad] over the window).  Before the step the
-    run is at rest with zero input (checked), where an Euler step is the identity, so the
-    window starts from that exact state.
-    """
-    ref = trace['reference']
-    first = int(np.argmax(ref != 0.0)) if np.any(ref != 0.0) else 0
-    signals = trace.signals
-    at_rest = all(not np.any(signals[name][:first + 1]) for name in
-                  ('theta_s', 'omega_m', 'current')) and not np.any(signals['u_drive'][:first])
-    if first and not at_rest:
-        first = 0  # not at rest before the step: run from the start
-    loop = engine.Loop(config)
-    plant = EulerPlant(config[PLANT], step.substeps)
-    loop.plant = plant  # type: ignore[assignment]
-    ts = loop.ts_ns
-    for k in range(first):
-        loop.tick(k * ts)  # the blocks see the rest state; the plant stays at rest exactly
-    end = min(first + ticks, len(trace) - 1)
-    theta_s, theta_m = trace['theta_s'], trace['theta_m']
-    gear = config[PLANT]['gear_ratio']
-    worst_s = worst_g = wall = 0.0
-    for k in range(first, end):
-        start = time.perf_counter()
-        row = loop.tick(k * ts)
-        plant.advance(row[-1], ts)
-        wall += time.perf_counter() - start
-        worst_s = max(worst_s, abs(plant.theta_s - float(theta_s[k + 1])))
-        worst_g = max(worst_g, abs(plant.theta_m - float(theta_m[k + 1])) / gear)
-    return first, end - first, wall, worst_s, worst_g
 
 
 def _time_advance(config: Config, commands: list[float], ts: int, repeat: int) -> np.ndarray:
@@ -373,7 +289,8 @@ def _time_advance(config: Config, commands: list[float], ts: int, repeat: int) -
 
 
 def bench_model(report: Report, settings: Settings, config: Config, preset: str) -> None:
-    """Section 1: model core speed, Euler baseline, Plant.advance, substeps convergence."""
+    """Section 1: model core speed against solve_ivp and python-control, Plant.advance,
+    substeps convergence."""
     out = report.section('model_core', f'1. Model core ({preset}: friction '
                          f'{config[PLANT]["friction.model"]}, backlash '
                          f'{"on" if config[PLANT]["backlash.enabled"] else "off"}, '
@@ -387,47 +304,55 @@ def bench_model(report: Report, settings: Settings, config: Config, preset: str)
     out.update(sim_s=sim_s, simulate_wall_s=wall, simulate_x_realtime=speed,
                simulate_us_per_tick=wall / ticks * 1e6)
 
-    # forward-Euler baseline
-    step = euler_step(config[PLANT], float(np.max(np.abs(trace['omega_m']))), ts)
-    first, e_ticks, e_wall, e_err, e_err_g = _euler_window(config, trace, step,
-                                                           settings.euler_ticks)
-    e_sim = e_ticks * ts * 1e-9
-    e_speed = e_sim / e_wall
-    deriv = _derivative_check(config[PLANT])
-    out.update(euler_h_s=step.h, euler_steps_per_tick=step.substeps,
-               euler_window_start_s=first * ts * 1e-9, euler_window_s=e_sim,
-               euler_wall_s=e_wall, euler_x_realtime=e_speed,
-               euler_us_per_step=e_wall / (e_ticks * step.substeps) * 1e6,
-               euler_max_dtheta_s_vs_simulate_rad=e_err,
-               euler_max_dtheta_g_vs_simulate_rad=e_err_g,
-               euler_relaxation_rate_max=step.relaxation_rate, euler_omega_max=step.omega_max,
-               euler_h_presliding_bound_s=step.h_presliding,
-               euler_h_electrical_bound_s=step.h_electrical,
-               euler_derivative_vs_dynamics_rel=deriv)
-    e_tick_us = e_wall / e_ticks * 1e6
-    report.row(f'engine.simulate, {sim_s:g} s sim (best of {settings.repeat})',
-               f'{_num(speed)} x RT', f'Euler {_num(e_speed)} x RT', f'{_num(speed / e_speed)} x',
-               f'{_num(wall * 1e3)} ms wall, {_num(wall / ticks * 1e6)} us/tick')
-    report.row('Euler vs simulate over the window: max |dtheta_s|', f'{e_err:.2e} rad', '', '',
-               f'gear angle theta_m/I: {e_err_g:.2e} rad')
-    report.note(f'Euler baseline: h = {step.h:.3g} s = tick/{step.substeps}: h*a_max = '
-                f'{step.h * step.relaxation_rate:.2f} <= 1, a_max = lambda0*|w|/g(w) = '
-                f'{step.relaxation_rate:.3g} 1/s (bristle relaxation) at |w| = '
-                f'{step.omega_max:.0f} rad/s = 1.1 x the run\'s max;')
-    report.note(f'  also below the presliding bound {step.h_presliding:.2g} s and the armature '
-                f'bound {step.h_electrical:.2g} s; {e_tick_us / step.substeps:.2f} us/step; '
-                f'derivative = plant.dynamics to {deriv:.0e} rel.')
-    report.note(f'  sim window: {e_ticks} tick(s) = {e_sim:g} s from the step at '
-                f't = {first * ts * 1e-9:g} s (at rest before it, where an Euler step is exact), '
-                f'not the whole {sim_s:g} s (~{e_tick_us * ticks * 1e-6 / 60:.0f} min)')
+    # what a user would pick instead: solve_ivp (Radau, located events) and python-control,
+    # driven by the engine's drive commands over a window from the step, each at the loosest
+    # tolerance of RTOL_LADDER that reaches ACCURACY against the tight reference
+    first = _step_tick(trace)
+    end = min(first + settings.baseline_ticks, len(trace) - 1)
+    commands = trace['u_drive'][first:end + 1]
+    window_s = (end - first) * ts * 1e-9
+    plant_params = config[PLANT]
+    t_ref, truth = _time_reference(plant_params, commands, ts, 1e-10)
+    engine_err = float(np.max(np.abs(trace['theta_s'][first:end + 1] - truth)))
+    out.update(baseline_window_start_s=first * ts * 1e-9, baseline_window_s=window_s,
+               reference_rtol=1e-10, reference_wall_s=t_ref,
+               engine_max_dtheta_s_vs_reference_rad=engine_err)
+    for name, run in (('solve_ivp', _time_reference), ('control', _time_control)):
+        if name == 'control' and importlib.util.find_spec('control') is None:
+            report.row('engine.simulate vs control.input_output_response', f'{_num(speed)} x RT',
+                       'n/a', '', 'python-control is not installed (pip install control)')
+            continue
+        picked = None
+        for rtol in RTOL_LADDER:
+            wall_b, theta = run(plant_params, commands, ts, rtol)
+            err = float(np.max(np.abs(theta - truth)))
+            if err <= ACCURACY:
+                picked = (rtol, wall_b, err)
+                break
+        if picked is None:
+            picked = (RTOL_LADDER[-1], wall_b, err)
+        rtol, wall_b, err = picked
+        x_rt = window_s / wall_b
+        out.update({f'{name}_rtol': rtol, f'{name}_wall_s': wall_b,
+                    f'{name}_x_realtime': x_rt, f'{name}_max_dtheta_s_rad': err})
+        label = ('solve_ivp LSODA + events' if name == 'solve_ivp'
+                 else 'control.input_output_response')
+        reached = 'reaches' if err <= ACCURACY else 'does NOT reach'
+        report.row(f'engine.simulate vs {label}', f'{_num(speed)} x RT', f'{_num(x_rt)} x RT',
+                   f'{_num(speed / x_rt)} x', f'rtol {rtol:g}: {err:.1e} rad, {reached} '
+                   f'{ACCURACY:g} rad')
+    report.row('engine vs tight reference (rtol 1e-10): max |dtheta_s|', f'{engine_err:.2e} rad',
+               '', '', f'goal <= {ACCURACY:g} rad')
+    report.note(f'baselines over {end - first} ticks = {window_s:g} s from t = '
+                f'{first * ts * 1e-9:g} s, driven by the engine\'s drive commands (ZOH); the '
+                f'engine row is the whole {sim_s:g} s closed loop')
 
     # Plant.advance alone, fed the recorded drive commands (best of N by mean)
     us = _time_advance(config, [float(v) for v in trace['u_drive'][:-1]], ts, settings.repeat)
     out.update(plant_advance_us_mean=float(us.mean()), plant_advance_us_p50=float(
         np.percentile(us, 50)), plant_advance_us_p99=float(np.percentile(us, 99)))
     report.row(f'Plant.advance per tick (mean, best of {settings.repeat})',
-               f'{_num(float(us.mean()))} us',
-               f'Euler {_num(e_tick_us)} us', f'{_num(e_tick_us / us.mean())} x',
+               f'{_num(float(us.mean()))} us', '', '',
                f'p50 {_num(float(np.percentile(us, 50)))}, p99 '
                f'{_num(float(np.percentile(us, 99)))} us; '
                f'{_num(float(us.mean()) / (wall / ticks * 1e6) * 100)} % of a simulate tick')
