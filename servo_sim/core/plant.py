@@ -27,7 +27,7 @@ from servo_sim.params import PLANT, Value, defaults, tick_ns, validate
 _NO_FRICTION, _LUGRE, _COULOMB = 'none', 'lugre', 'coulomb_viscous'
 _TOL_THETA = 1e-10   # local error bound of a LuGre sub-step on theta_m [rad]
 _MAX_DEPTH = 12      # at most 2**12 refinements of one sub-step
-_TWICE = (0, 1)
+_PASSES = (0, 1, 2)  # midpoint passes: two, and a third (Aitken) while sliding
 _FP_TOL = 1e-12       # a LuGre midpoint's rate is consistent when h*|dw_m| <= this [rad]
 _SLOW_SLIDING = 1e-3  # |omega| / omega_sk above which it is made consistent (sliding)
 _FAST_SLIDING = 20.0  # |omega| / omega_sk above which LuGre is Coulomb + viscous
@@ -771,8 +771,17 @@ class Plant:
         # solve d2*wm + friction(wm) = p2 for the midpoint speed wm
         exp, expm1 = math.exp, math.expm1
         wm = wa = w0
-        for _ in _TWICE:  # relaxation rate frozen at w0, then at the midpoint
-            wa = wm
+        for k in _PASSES:  # relaxation rate frozen at w0, then at the midpoint
+            if k < 2:
+                wa = wm
+            elif abs(wm - wa) > fp_tol and w0 * wa > slow2 and wa * wm > slow2:
+                # sliding and the rate not yet consistent with wm (the iteration w -> F(w)
+                # alternates): one more pass from the Aitken extrapolate of w0, wa, wm
+                den = wm - 2.0 * wa + w0
+                if den != 0.0:
+                    wm = wm - (wm - wa) ** 2 / den
+            else:
+                break
             speed = abs(wm)
             g = a0 + a1 * exp(-speed / wsk)
             y = (lam0 * speed / g if g > 0.0 else 0.0) * h
@@ -782,21 +791,6 @@ class Plant:
             # psi(y) = (y - 1 + e^-y) / y^2, by its series for small y
             psi = 0.5 - y / 6.0 + y * y / 24.0 if y < 1e-3 else (y + m1) / (y * y)
             # exact z for frozen rate: z_avg = h*psi*wm + z0*phi, z1 = h*phi*wm + z0*e
-            wm = ((p2 - lam0 * z0 * phi - lam1 * z0 * (e - 1.0) / h)
-                  / (d2 + lam0_h * psi + lam1 * phi))
-        if abs(wm - wa) > fp_tol and w0 * wa > slow2 and wa * wm > slow2:
-            # sliding and the rate not yet consistent with wm (the iteration w -> F(w)
-            # alternates): one more pass from the Aitken extrapolate of w0, wa, wm
-            den = wm - 2.0 * wa + w0
-            if den != 0.0:
-                wm = wm - (wm - wa) ** 2 / den
-            speed = abs(wm)
-            g = a0 + a1 * exp(-speed / wsk)
-            y = lam0 * speed / g * h
-            e = exp(-y)
-            m1 = expm1(-y) if y > 1e-12 else 0.0
-            phi = -m1 / y if y > 1e-12 else 1.0 - 0.5 * y
-            psi = 0.5 - y / 6.0 + y * y / 24.0 if y < 1e-3 else (y + m1) / (y * y)
             wm = ((p2 - lam0 * z0 * phi - lam1 * z0 * (e - 1.0) / h)
                   / (d2 + lam0_h * psi + lam1 * phi))
         z1 = h * phi * wm + z0 * e
