@@ -271,7 +271,7 @@ def test_current_limit_located_inside_the_substep(substeps):
 
 @pytest.mark.xfail(strict=True, reason='known limit: LuGre breakaway with a presliding '
                    'frequency far above the tick (sqrt(lambda_0/J) = 1.1e5 rad/s at 1 kHz) '
-                   'is off by ~2e-5 rad (docs/model.md, "Accuracy")')
+                   'is off by ~2e-5 rad (docs/model.md, "Known limit")')
 def test_known_limit_stiff_presliding_breakaway():
     overrides = _hard(
         {'rate_hz': 1000.0, 'armature_resistance': 2.236, 'torque_constant': 0.05843,
