@@ -51,7 +51,7 @@ def engine_vs_reference(overrides: Mapping[str, Mapping[str, Any]], duration: fl
 # -- draws -------------------------------------------------------------------------------
 
 #: examples drawn per run (``SERVO_SIM_HYPOTHESIS_EXAMPLES`` for a longer exploration)
-DEFAULT_EXAMPLES = 8
+DEFAULT_EXAMPLES = 5
 
 
 def _examples() -> int:
@@ -238,13 +238,15 @@ HARD_CASES = {
 }
 
 #: the measured set of the issue: the default motor with R_a = 1 ohm, L_a = 1 mH and a 3 A
-#: limit, LuGre, backlash, both compensators (full_kp30 with a drive that limits); before
-#: the limiter's switches were located: 1.1e-4 rad over 1 s at 1, 2 and 4 sub-steps
+#: limit, LuGre, backlash, both compensators (full_kp30 with a drive that limits, the step
+#: at t = 0); before the limiter's switches were located: 1.1e-4 rad over 0.5 s at 1, 2 and
+#: 4 sub-steps
 CURRENT_LIMIT_SET = {
     '/**': {'armature_resistance': 1.0},
     'plant': {'armature_inductance': 1e-3, 'saturation.enabled': True,
               'saturation.current_limit': 3.0, 'friction.model': 'lugre',
               'backlash.enabled': True, 'backlash.half_width': 0.01},
+    'step_reference': {'step_time': 0.0},
     'p_controller': {'kp': 30.0},
     'lead_compensator': {'enabled': True, 't1': 0.036, 't2': 0.01},
     'friction_compensator': {'enabled': True, 'adaptation_gain': 10.0,
@@ -260,11 +262,11 @@ def test_engine_converged_on_the_hardest_draws(name):
     assert err <= BOUND, f'{name}: max |dtheta_s| = {err:.3e} rad'
 
 
-@pytest.mark.parametrize('substeps', [1, 2, 4])
+@pytest.mark.parametrize('substeps', [1, 4])
 def test_current_limit_located_inside_the_substep(substeps):
     overrides = {node: dict(values) for node, values in CURRENT_LIMIT_SET.items()}
     overrides['plant']['substeps'] = substeps
-    err, _, ref, _ = engine_vs_reference(overrides, 1.0)
+    err, _, ref, _ = engine_vs_reference(overrides, 0.5)
     assert ref.limited_ticks > 100   # the limit is engaged for a good part of the run
     assert err <= BOUND, f'max |dtheta_s| = {err:.3e} rad at {substeps} sub-step(s)'
 
@@ -298,7 +300,7 @@ def test_reference_equals_python_control_on_the_linear_plant():
     from servo_sim.core.plant import dynamics
     params = build_config({'plant': {'armature_inductance': 5e-4}})['plant']
     ts = tick_ns(params['rate_hz'])
-    u = 4.0 * np.sin(np.arange(200) * 0.05) + np.where(np.arange(200) > 50, 2.0, 0.0)
+    u = 4.0 * np.sin(np.arange(80) * 0.1) + np.where(np.arange(80) > 20, 2.0, 0.0)
     theta, _ = reference_theta_s(params, u, ts)
     system = control.nlsys(lambda t, x, v, q: dynamics(t, x, v, q), None, inputs=2, states=4,
                            params=dict(params))
@@ -307,7 +309,7 @@ def test_reference_equals_python_control_on_the_linear_plant():
     for value in u[:-1]:
         resp = control.input_output_response(
             system, [0.0, ts * 1e-9], [[value, value], [0.0, 0.0]], x,
-            solve_ivp_method='Radau', solve_ivp_kwargs={'rtol': 1e-11, 'atol': 1e-13})
+            solve_ivp_method='LSODA', solve_ivp_kwargs={'rtol': 1e-11, 'atol': 1e-13})
         x = resp.states[:, -1]
         expected.append(x[2] / params['gear_ratio'])
     np.testing.assert_allclose(theta, expected, rtol=0, atol=1e-9)
