@@ -10,4 +10,7 @@ if [ -z "${ROS_DOMAIN_ID:-}" ]; then
 fi
 export ROS_DOMAIN_ID
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
-exec .venv/bin/experiment --all "$@"
+# the main job regenerates bags/<preset>/ and replaces what is there (and says so)
+echo "run_experiments: replacing the bags in bags/<preset>/ with new recordings" \
+     "(experiment --all --overwrite; keep a run with: experiment PRESET --out DIR)" >&2
+exec .venv/bin/experiment --all --overwrite "$@"

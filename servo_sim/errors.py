@@ -29,6 +29,10 @@ class BagError(ServoSimError, ValueError):
     """A bag directory or MCAP file cannot be written or read."""
 
 
+class BagExistsError(BagError):
+    """The output directory already holds a bag and replacing it was not asked for."""
+
+
 class ExperimentError(ServoSimError):
     """An experiment run failed (a node died, the loop stalled, a process did not start)."""
 

@@ -22,7 +22,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from servo_sim.errors import ServoSimError
+from servo_sim.bag.writer import remove_bag
+from servo_sim.errors import BagExistsError, ServoSimError
 from servo_sim.paramfile import scalar_value
 from servo_sim.params import LOOP_NODES, PLANT, RECORDER
 
@@ -57,6 +58,8 @@ ARGUMENTS = (
              'default false); realtime mode needs false'),
     Argument('output', '', 'bag directory (empty: bags/<preset>/, in a namespace '
              'bags/<namespace>/<preset>/)'),
+    Argument('overwrite', 'false', 'true: replace a bag already in the output directory (and '
+             'its metrics.json, response.png, params.yaml); false: refuse to start'),
     Argument('relay_cpus', '', 'taskset CPU list of the five relay nodes, e.g. 1 (empty: no '
              'pinning)'),
     Argument('side_cpus', '', 'taskset CPU list of step_reference and the recorder, e.g. 0 '
@@ -145,6 +148,10 @@ def check_arguments(values: Mapping[str, str]) -> dict[str, object]:
             raise LaunchArgumentError(str(err).replace('--duration', 'duration:=')) from err
     else:
         out['duration'] = None
+    overwrite = scalar_value(raw['overwrite'])
+    if not isinstance(overwrite, bool):
+        raise LaunchArgumentError(f'overwrite:={raw["overwrite"]!r}: expected true or false')
+    out['overwrite'] = overwrite
     for arg in ('relay_cpus', 'side_cpus'):
         out[arg] = _cpu_list(arg, raw[arg])
     return out
@@ -173,6 +180,11 @@ def plan(values: Mapping[str, str]) -> Plan:
         for node_values in run.values():
             if 'use_sim_time' in node_values:
                 node_values['use_sim_time'] = bool(args['use_sim_time'])
+    try:
+        remove_bag(out, overwrite=bool(args['overwrite']))
+    except BagExistsError as err:
+        raise LaunchArgumentError(str(err).replace('--overwrite (nodes and launch: '
+                                                   'overwrite:=true)', 'overwrite:=true')) from err
     params_file = write_run_file(run, name=name, by='servo.launch.py')
     nodes = []
     for exe in NODE_EXECUTABLES:

@@ -338,6 +338,9 @@ _EXPERIMENT = (
 _RECORDER = (
     Param('output', str, '', '', 'Bag directory to write (empty: bags/recording_<UTC time>).',
           read_only=True),
+    Param('overwrite', bool, False, '', 'Replace a bag already in output (and the metrics, '
+          'figure and run file derived from it); false: refuse it in one line and exit 2.',
+          read_only=True),
     Param('compression', str, 'zstd', '', 'MCAP chunk compression.',
           choices=('zstd', 'lz4', 'none'), read_only=True),
     Param('stop_after_ticks', int, 0, 'ticks', 'Close the bag and exit once every loop topic '

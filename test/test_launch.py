@@ -91,7 +91,7 @@ def test_every_argument_is_declared_with_a_description(launch_file, tmp_path):
     declared, _ = _run(launch_file, tmp_path)
     assert list(declared) == [a.name for a in L.ARGUMENTS]
     assert list(declared) == ['preset', 'namespace', 'duration', 'mode', 'use_sim_time',
-                              'output', 'relay_cpus', 'side_cpus']
+                              'output', 'overwrite', 'relay_cpus', 'side_cpus']
     for entity in launch_file['generate_launch_description']()[:-1]:
         assert entity.kwargs['description'].strip()
 
@@ -116,6 +116,7 @@ def test_it_starts_every_node_of_the_graph_each_with_on_exit(launch_file, tmp_pa
     ({'mode': 'fast'}, "mode:='fast': expected lockstep or realtime"),
     ({'use_sim_time': 'maybe'}, "use_sim_time:='maybe': expected true or false"),
     ({'use_sim_time': 'true', 'mode': 'realtime'}, 'use_sim_time:=true with mode realtime'),
+    ({'overwrite': 'yes please'}, "overwrite:='yes please': expected true or false"),
     ({'relay_cpus': 'one'}, "relay_cpus:='one': expected a taskset CPU list"),
     ({'side_cpus': '999'}, "side_cpus:='999': CPU(s) [999] are not available here"),
 ])
@@ -127,6 +128,21 @@ def test_a_bad_argument_ends_the_launch_before_anything_starts(launch_file, tmp_
     assert msg.startswith(f'servo.launch.py: {fragment}'), msg
     assert '\n' not in msg
     assert not (tmp_path / 'bag').exists()  # refused before any run file is written
+
+
+def test_an_existing_bag_is_refused_unless_overwrite(launch_file, tmp_path):
+    bag = tmp_path / 'bag'
+    _run(launch_file, tmp_path)   # writes the run file only
+    (bag / 'bag_0.mcap').write_bytes(b'an earlier recording')
+    (bag / 'metrics.json').write_text('{}')
+    with pytest.raises(RuntimeError) as info:
+        _run(launch_file, tmp_path)
+    msg = str(info.value)
+    assert msg.startswith(f'servo.launch.py: {bag}: already holds a bag (bag_0.mcap)'), msg
+    assert msg.endswith('or replace it with overwrite:=true') and '\n' not in msg
+    assert (bag / 'bag_0.mcap').read_bytes() == b'an earlier recording'
+    _run(launch_file, tmp_path, overwrite='true')
+    assert sorted(p.name for p in bag.iterdir()) == ['params.yaml']   # the new run file
 
 
 def test_a_bad_parameter_in_the_preset_file_is_one_line(launch_file, tmp_path):

@@ -32,10 +32,10 @@ from servo_sim.bag.metadata import (
 from servo_sim.bag.msgdefs import (
     message_definition, normalize_type, SCHEMA_ENCODING, type_description_hash)
 from servo_sim.bag.qos import parse_qos_profiles, ProfilesLike, qos_profiles_yaml
-from servo_sim.errors import BagError
+from servo_sim.errors import BagError, BagExistsError
 
 __all__ = ['BagWriter', 'CUSTOM_DATA_RECORD', 'DEFAULT_CHUNK_MESSAGES', 'DEFAULT_CHUNK_SIZE',
-           'ROSBAG2_RECORD']
+           'DERIVED_FILES', 'ROSBAG2_RECORD', 'existing_bag', 'remove_bag']
 
 DEFAULT_CHUNK_SIZE = 64 * 1024
 """Chunk size limit in bytes of uncompressed records (rosbag2's default is 768 KiB)."""
@@ -64,11 +64,50 @@ def _str_map(mapping: Mapping[str, str], what: str) -> Dict[str, str]:
     return out
 
 
+#: files the runner and ``report`` derive from a bag, written beside it: replacing the bag
+#: removes them too, so nothing describes a run that no longer exists
+DERIVED_FILES = ('metrics.json', 'response.png', 'params.yaml')
+
+
+def existing_bag(path: Union[str, Path]) -> Optional[Path]:
+    """The first file of a bag already in directory ``path`` (metadata.yaml or an .mcap
+    file), or None."""
+    path = Path(path)
+    if not path.is_dir():
+        return None
+    return next((p for p in sorted(path.iterdir())
+                 if p.name == METADATA_FILE or p.suffix == '.mcap'), None)
+
+
+def remove_bag(path: Union[str, Path], *, overwrite: bool,
+               keep: Iterable[Union[str, Path]] = ()) -> None:
+    """Make directory ``path`` ready for a new bag: BagExistsError (one line naming the path)
+    if it holds one and not ``overwrite``; with ``overwrite`` remove the bag and the files
+    derived from it (:data:`DERIVED_FILES`), except those in ``keep``."""
+    path = Path(path)
+    found = existing_bag(path)
+    if found is None:
+        return
+    if not overwrite:
+        raise BagExistsError(f'{path}: already holds a bag ({found.name}); nothing was written. '
+                             f'Choose another directory, or replace it with --overwrite '
+                             f'(nodes and launch: overwrite:=true)')
+    kept = {Path(k).absolute() for k in keep}
+    try:
+        for old in sorted(path.iterdir()):
+            if (old.name == METADATA_FILE or old.suffix == '.mcap'
+                    or old.name in DERIVED_FILES) and old.absolute() not in kept:
+                old.unlink()
+    except OSError as err:
+        raise BagError(f'{path}: cannot replace the bag: {err.strerror or err}') from err
+
+
 class BagWriter:
     """Write a rosbag2 bag directory (metadata v9 + one MCAP file); a context manager.
 
     ``path`` is the bag directory (created; it must not already hold a bag unless
-    ``overwrite``). ``compression``: ``'zstd'``, ``'lz4'`` or ``'none'`` (MCAP chunk
+    ``overwrite``, which also removes the files derived from the old one, except ``keep``:
+    :func:`remove_bag`). ``compression``: ``'zstd'``, ``'lz4'`` or ``'none'`` (MCAP chunk
     compression). ``chunk_size`` (bytes) and ``chunk_messages`` bound an open chunk, i.e. what
     a kill can lose. ``custom_data`` goes to metadata.yaml's custom_data; ``metadata`` maps
     MCAP metadata record names to str -> str mappings (e.g. the full configuration).
@@ -79,7 +118,7 @@ class BagWriter:
                  chunk_messages: int = DEFAULT_CHUNK_MESSAGES,
                  custom_data: Optional[Mapping[str, str]] = None,
                  metadata: Optional[Mapping[str, Mapping[str, str]]] = None,
-                 overwrite: bool = False) -> None:
+                 overwrite: bool = False, keep: Iterable[Union[str, Path]] = ()) -> None:
         self.path = Path(path)
         self.mcap_path = self.path / f'{self.path.name}_0.mcap'
         if compression not in _COMPRESSION:
@@ -94,7 +133,7 @@ class BagWriter:
                    for name, value in (metadata or {}).items()}
         if ROSBAG2_RECORD in records:
             raise BagError(f'{self.path}: metadata record name {ROSBAG2_RECORD!r} is reserved')
-        self._file = self._create(overwrite)
+        self._file = self._create(overwrite, keep)
         self._mcap = McapFileWriter(self._file, chunk_size=chunk_size,
                                     chunk_messages=chunk_messages,
                                     compression=_COMPRESSION[compression])
@@ -115,20 +154,12 @@ class BagWriter:
             self._file.close()
             raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
 
-    def _create(self, overwrite: bool) -> IO[bytes]:
+    def _create(self, overwrite: bool, keep: Iterable[Union[str, Path]]) -> IO[bytes]:
         """Create the bag directory and open the MCAP file exclusively."""
+        remove_bag(self.path, overwrite=overwrite, keep=keep)
         try:
             self.path.mkdir(parents=True, exist_ok=True)
-            existing = [p for p in self.path.iterdir()
-                        if p.name == METADATA_FILE or p.suffix == '.mcap']
-            if existing and not overwrite:
-                raise BagError(f'{self.path}: already holds a bag ({existing[0].name}); '
-                               f'choose another directory or overwrite')
-            for old in existing:
-                old.unlink()
             return open(self.mcap_path, 'xb')
-        except BagError:
-            raise
         except OSError as err:
             raise BagError(f'{self.path}: cannot create bag: {err.strerror or err}') from err
 

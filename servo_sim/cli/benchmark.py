@@ -380,7 +380,7 @@ def _graph_run(config: Config, preset: str, *, single: bool, duration: float,
         out = workdir / f'graph_{"sp" if single else "mp"}_{domain}'
         runner = Runner(name=preset, config=config, out=out, duration=duration,
                         single_process=single, namespace=namespace, progress=False,
-                        drain_timeout=DRAIN_TIMEOUT_S, affinity=affinity)
+                        drain_timeout=DRAIN_TIMEOUT_S, affinity=affinity, overwrite=True)
         watch = CpuWatch(lambda: {name: p.pid for name, p in list(runner.procs.items())},
                          lambda: getattr(runner, '_loop_start', 0.0),
                          lambda: getattr(runner, '_loop_end', 0.0))

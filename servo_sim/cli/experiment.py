@@ -35,10 +35,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from servo_sim.bag.writer import remove_bag
 from servo_sim.cli.report import metrics_table as report_table, write_metrics
 from servo_sim.core.engine import duration_ticks
 from servo_sim.core.metrics import StepInfo, step_metrics
-from servo_sim.errors import ExperimentError, ParameterError, ServoSimError
+from servo_sim.errors import BagExistsError, ExperimentError, ParameterError, ServoSimError
 from servo_sim.paramfile import format_value, parse_value
 from servo_sim.params import (EXPERIMENT, LOOP_NODES, PLANT, RECORDER, STEP_REFERENCE, Config,
                               check_combinations, model_mismatches, params_of, tick_ns)
@@ -382,8 +383,10 @@ class Runner:
                  single_process: bool = False, mode: str | None = None,
                  namespace: str = '', changes: tuple[ScheduledChange, ...] = (),
                  progress: bool | None = None, drain_timeout: float = DRAIN_TIMEOUT_S,
-                 affinity: str = 'auto') -> None:
+                 affinity: str = 'auto', overwrite: bool = False) -> None:
         check_affinity(affinity)
+        if not overwrite:
+            remove_bag(out, overwrite=False)   # BagExistsError before anything starts
         self.name = name
         self.drain_timeout = drain_timeout
         self.namespace = graph_namespace(namespace)
@@ -393,6 +396,7 @@ class Runner:
         self._stop: Any = lambda: False
         self._check: Any = lambda: None  # raises if a node process died (separate processes)
         self.out = out
+        self.overwrite = overwrite
         self.config = run_config(config, name=name, out=out,
                                  duration=run_duration(config, duration), mode=mode)
         self.ts_ns = tick_ns(self.config[PLANT]['rate_hz'])
@@ -429,7 +433,9 @@ class Runner:
 
     # -- public ---------------------------------------------------------------------------
     def run(self) -> Result:
-        """Run, record and evaluate; raises ExperimentError with a one-line reason."""
+        """Run, record and evaluate; raises ExperimentError with a one-line reason
+        (BagExistsError if ``out`` holds a bag and ``overwrite`` is false)."""
+        remove_bag(self.out, overwrite=self.overwrite)
         params = write_run_file(self.config, name=self.name)
         start = time.monotonic()
         if self.single_process:
@@ -832,6 +838,10 @@ def _parser() -> argparse.ArgumentParser:
                         'middleware event threads at SCHED_IDLE; pin: the same pinning, '
                         'event threads left as they are (to compare); off: the OS places '
                         'every process')
+    parser.add_argument('--overwrite', action='store_true',
+                        help='replace a bag already in the output directory (and its '
+                        'metrics.json, response.png and params.yaml); without it such a run '
+                        'is refused (exit 2)')
     parser.add_argument('--no-report', action='store_true',
                         help='with --all: skip figures and the claims check')
     return parser
@@ -858,7 +868,7 @@ def main(argv: list[str] | None = None) -> int:
                         out=args.out or default_bag_dir(name, args.namespace),
                         duration=args.duration, single_process=args.single_process,
                         mode=args.mode, namespace=args.namespace, changes=changes,
-                        affinity=args.affinity)
+                        affinity=args.affinity, overwrite=args.overwrite)
         result = runner.run()
         for tick, change in runner.applied:
             print(f'{name}: set {change.target} at tick {tick}')
@@ -873,6 +883,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print('experiment: interrupted; every node stopped', file=sys.stderr)
         return 130
+    except BagExistsError as err:
+        print(f'experiment: {err}', file=sys.stderr)
+        return 2
     except ServoSimError as err:
         print(f'experiment: {err}', file=sys.stderr)
         return 1
@@ -891,6 +904,7 @@ def _run_all(args: argparse.Namespace) -> int:
             if value is not None:
                 command += [flag, str(value)]
         command += ['--single-process'] if args.single_process else []
+        command += ['--overwrite'] if args.overwrite else []
         command += ['--affinity', args.affinity]
         for text in args.set:
             command += ['--set', text]
@@ -898,7 +912,7 @@ def _run_all(args: argparse.Namespace) -> int:
         if done.returncode != 0:
             print(f'experiment: preset {name} failed (exit {done.returncode})',
                   file=sys.stderr)
-            return 1
+            return 2 if done.returncode == 2 else 1
         bags.append(out)
     return 0 if args.no_report else _report(bags)
 

@@ -123,9 +123,10 @@ class RecorderNode(Node):
                                f'{why}') from err
         info = {'servo_sim.preset': values['preset'], 'servo_sim.config': config_text,
                 'servo_sim.model_mismatch': _mismatch(config_text)}
+        keep = [values['config_file']] if values['config_file'] else []
         self.writer = BagWriter(Path(output), compression=values['compression'],
                                 custom_data=info, metadata={'servo_sim': info},
-                                overwrite=True)
+                                overwrite=values['overwrite'], keep=keep)
         # loop messages not yet written: _drain() runs when _drain_at are queued
         self._queue: list[tuple[int, bytes]] = []
         self._drain_at = 1

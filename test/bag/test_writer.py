@@ -12,9 +12,9 @@ import yaml
 
 from servo_sim.bag import BagReader, BagWriter, message_definition, QosProfile
 from servo_sim.bag.qos import qos_profiles_yaml
-from servo_sim.bag.writer import CUSTOM_DATA_RECORD
+from servo_sim.bag.writer import CUSTOM_DATA_RECORD, DERIVED_FILES
 from servo_sim.core.cdr import decode_clock, decode_joint_state, encode_clock
-from servo_sim.errors import BagError
+from servo_sim.errors import BagError, BagExistsError
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -225,7 +225,7 @@ def test_add_topic_rules(tmp_path):
 
 def test_existing_bag_is_not_overwritten(tmp_path):
     write_sample_bag(tmp_path / 'bag')
-    with pytest.raises(BagError, match='already holds a bag') as info:
+    with pytest.raises(BagExistsError, match='already holds a bag') as info:
         BagWriter(tmp_path / 'bag')
     assert str(tmp_path / 'bag') in str(info.value)
     with BagWriter(tmp_path / 'bag', overwrite=True) as writer:
@@ -235,6 +235,32 @@ def test_existing_bag_is_not_overwritten(tmp_path):
     (tmp_path / 'other').mkdir()
     (tmp_path / 'other' / 'metrics.yaml').write_text('a: 1\n')    # unrelated files are fine
     BagWriter(tmp_path / 'other').finish()
+
+
+def test_refused_bag_is_left_as_it_was(tmp_path):
+    bag = tmp_path / 'bag'
+    sample = write_sample_bag(bag)
+    (bag / 'metrics.json').write_text('{}')
+    before = {p.name: p.read_bytes() for p in bag.iterdir()}
+    with pytest.raises(BagExistsError, match='--overwrite'):
+        BagWriter(bag)
+    assert {p.name: p.read_bytes() for p in bag.iterdir()} == before
+    with open(bag / 'bag_0.mcap', 'rb') as f:   # still a whole bag for the mcap library
+        count = sum(1 for _ in make_reader(f).iter_messages())
+    assert count == sum(len(v) for v in sample.written.values())
+
+
+def test_replacing_a_bag_removes_what_was_derived_from_it(tmp_path):
+    bag = tmp_path / 'bag'
+    write_sample_bag(bag)
+    for name in DERIVED_FILES:
+        (bag / name).write_text('old run')
+    (bag / 'notes.txt').write_text('mine')
+    with BagWriter(bag, overwrite=True, keep=[bag / 'params.yaml']) as writer:
+        writer.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+    names = sorted(p.name for p in bag.iterdir())
+    assert names == sorted(['bag_0.mcap', 'metadata.yaml', 'notes.txt', 'params.yaml'])
+    assert (bag / 'params.yaml').read_text() == 'old run'   # kept: the run's own config file
 
 
 def test_bad_arguments(tmp_path):

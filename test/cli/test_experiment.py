@@ -369,3 +369,36 @@ def test_realtime_mode_on_a_sim_time_file_is_refused_before_any_node_starts(tmp_
                        " true is not allowed with mode 'realtime'"):
         Runner(name=name, config=config, out=tmp_path / 'bag', mode='realtime')
     assert not (tmp_path / 'bag').exists()
+
+
+def test_a_run_into_an_existing_bag_is_refused_before_anything_starts(tmp_path):
+    from servo_sim.errors import BagExistsError
+    bag = tmp_path / 'bag'
+    bag.mkdir()
+    (bag / 'bag_0.mcap').write_bytes(b'an earlier recording')
+    name, config = load('linear')
+    with pytest.raises(BagExistsError, match=f'{bag}: already holds a bag'):
+        Runner(name=name, config=config, out=bag, duration=0.1)
+    assert sorted(p.name for p in bag.iterdir()) == ['bag_0.mcap']
+
+
+def test_experiment_refuses_an_existing_bag_and_overwrite_replaces_it(tmp_path):
+    out = tmp_path / 'linear'
+    command = [os.path.join(os.path.dirname(sys.executable), 'experiment'), 'linear',
+               '--single-process', '--duration', '0.05', '--out', str(out)]
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    first = subprocess.run(command, env=env, capture_output=True, text=True, timeout=120)
+    assert first.returncode == 0, first.stderr
+    (out / 'response.png').write_bytes(b'figure of the first run')
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    second = subprocess.run(command, env=env, capture_output=True, text=True, timeout=120)
+    assert second.returncode == 2
+    assert second.stderr.strip() == (
+        f'experiment: {out}: already holds a bag (linear_0.mcap); nothing was written. Choose '
+        f'another directory, or replace it with --overwrite (nodes and launch: overwrite:=true)')
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    third = subprocess.run(command + ['--overwrite'], env=env, capture_output=True, text=True,
+                           timeout=120)
+    assert third.returncode == 0, third.stderr
+    assert not (out / 'response.png').exists()   # derived from the replaced bag: gone
+    assert json.loads((out / 'metrics.json').read_text())['metrics']

@@ -635,3 +635,36 @@ def test_ready_waits_for_a_publisher_on_every_loop_topic(stop_after, clock_neede
     finally:
         release(executor, [peer, recorder])
         rclpy.try_shutdown()
+
+
+def test_an_existing_bag_is_never_replaced_by_a_recorder_by_hand(ros_env, tmp_path):
+    """recorder -p output:=BAG on an earlier run: one line, exit 2, the bag as it was (the
+    mcap library still reads every message); -p overwrite:=true replaces it and the files
+    derived from the old run."""
+    out = tmp_path / 'run1'
+    done = run_experiment(['linear', '--single-process', '--duration', '0.05', '--out',
+                           str(out)], ros_env)
+    assert done.returncode == 0, done.stderr
+    (out / 'response.png').write_bytes(b'figure of run1')
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    refused = subprocess.run([exe('recorder'), '--ros-args', '-p', f'output:={out}'],
+                             env=ros_env, capture_output=True, text=True, timeout=60,
+                             stdin=subprocess.DEVNULL)
+    assert refused.returncode == 2, refused.stderr
+    lines = [line for line in refused.stderr.splitlines() if 'already holds a bag' in line]
+    assert len(lines) == 1 and str(out) in lines[0] and 'overwrite:=true' in lines[0]
+    assert 'Traceback' not in refused.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    with open(out / 'run1_0.mcap', 'rb') as f:
+        assert sum(1 for _ in make_reader(f).iter_messages()) > 50
+    proc = subprocess.Popen([exe('recorder'), '--ros-args', '-p', f'output:={out}',
+                             '-p', 'overwrite:=true'], env=ros_env, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        _wait_for(lambda: not (out / 'response.png').exists(), 'the old run to go',
+                  START_TIMEOUT_S, (proc,))
+    finally:
+        assert _stop(proc) == 0
+    assert sorted(p.name for p in out.iterdir()) == ['metadata.yaml', 'run1_0.mcap']
+    with BagReader(out) as reader:
+        assert reader.message_count == 0
