@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import faulthandler
 import gc
 import re
 import signal
@@ -327,6 +328,27 @@ def frozen_heap() -> Iterator[None]:
         gc.unfreeze()
 
 
+#: longest a node process may take to hand its node back to rclpy at exit [s]
+TEARDOWN_TIMEOUT_S = 10.0
+
+
+def bounded_destroy(node: Node) -> None:
+    """Destroy ``node`` at process exit, bounded in time.
+
+    The node's own data goes first (``close()``, e.g. the recorder's bag).  rclpy's
+    ``destroy_node`` was seen (rarely: one friction_compensator of a full test run; rclpy's
+    EventsExecutor, Fast DDS) to spin forever in ``destroy_when_not_in_use`` holding the GIL
+    at full CPU after SIGINT; no Python thread can run then, so a C-level watchdog
+    (faulthandler) ends the process after :data:`TEARDOWN_TIMEOUT_S`: the thread dump on
+    stderr, exit code 1, instead of a process that never ends.
+    """
+    close = getattr(node, 'close', None)
+    if callable(close):
+        close()
+    faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT_S, exit=True)
+    node.destroy_node()
+
+
 def spin(nodes: Iterable[Node], *, until: Callable[[], bool] | None = None,
          executor: Any = None) -> None:
     """Run callbacks of ``nodes`` until shutdown (or ``until()`` is true).
@@ -427,6 +449,7 @@ def main_for(factory: type[Node], args: list[str] | None = None) -> int:
         return 2
     finally:
         if node is not None:
-            node.destroy_node()
+            bounded_destroy(node)
         rclpy.try_shutdown()
+        faulthandler.cancel_dump_traceback_later()
     return 0

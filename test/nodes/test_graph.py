@@ -839,12 +839,18 @@ def test_a_launched_graph_ends_by_itself_and_stops_quietly(mode, ros_env, tmp_pa
         for proc in procs.values():
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
-        codes = {}
+        codes, errors = {}, {}
         for name, proc in procs.items():
-            _, stderr = proc.communicate(timeout=15)
-            codes[name] = proc.returncode
-            assert 'Traceback' not in stderr, (name, stderr)
-    assert codes == dict.fromkeys(procs, 0)
+            try:
+                _, errors[name] = proc.communicate(timeout=15)
+                codes[name] = proc.returncode
+            except subprocess.TimeoutExpired:   # never leave it running (it may spin)
+                proc.kill()
+                _, errors[name] = proc.communicate()
+                codes[name] = 'did not end within 15 s of SIGINT'
+    assert codes == dict.fromkeys(procs, 0), (codes, errors)
+    for name, stderr in errors.items():
+        assert 'Traceback' not in stderr, (name, stderr)
     trace = read_trace(tmp_path / 'bag', strict=mode == 'lockstep')
     assert trace.t_ns[-1] == 1_000_000_000
     if mode == 'lockstep':
