@@ -93,6 +93,7 @@
 /**/recorder:
   ros__parameters:
     output: bags/backlash
+    overwrite: false
     compression: zstd
     stop_after_ticks: 5001
     stop_when_finished: false

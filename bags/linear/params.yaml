@@ -93,6 +93,7 @@
 /**/recorder:
   ros__parameters:
     output: bags/linear
+    overwrite: false
     compression: zstd
     stop_after_ticks: 3001
     stop_when_finished: false
