@@ -423,7 +423,7 @@ def test_lockstep_processes_are_pinned_by_affinity(affinity, start_runner, tmp_p
 
 def test_stalled_node_is_reported(start_runner, tmp_path):
     params = tmp_path / 'stall.yaml'
-    params.write_text('plant:\n  ros__parameters:\n    stall_timeout: 1.0\n')
+    params.write_text('plant:\n  ros__parameters:\n    stall_timeout: 3.0\n')
     bag = tmp_path / 'stall'
     runner = start_runner([str(params), '--out', str(bag), '--duration', '600'])
     children = _wait_running(runner, bag)
