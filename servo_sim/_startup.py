@@ -1,5 +1,15 @@
-"""Ctrl-C while an executable is still starting up: a quiet exit, not a traceback.
+"""What every servo_sim executable does first: DDS discovery on this host unless the user
+chose otherwise, and a quiet exit for a Ctrl-C while it is still starting up.
 
+Discovery (:func:`local_discovery`): ROS 2 Jazzy discovers nodes on the whole subnet by
+default (multicast); a simulation has no reason to be seen from other machines, so an
+executable sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` when the variable is unset (its
+children, the runner's nodes, inherit it).  Nodes of the same host still discover each other
+whatever the setting of either side (LOCALHOST or SUBNET), so a ``ros2`` command without the
+variable sees the graph.  Any value the user set, ``SUBNET`` to run the graph across
+machines included, is left as it is.
+
+Ctrl-C:
 Importing rclpy, numpy and the message packages takes one to two seconds; until a node's
 ``main()`` installs its own SIGINT/SIGTERM handlers (``runtime.init``), Python's default
 turns a Ctrl-C into a ``KeyboardInterrupt`` traceback and a death by signal (exit code -2,
@@ -49,6 +59,29 @@ class EarlyInterrupt:
             # swallowed by the import machinery ("Exception ignored in ..."), losing the stop
             os._exit(self.exit_code)
         raise KeyboardInterrupt
+
+
+#: ROS_AUTOMATIC_DISCOVERY_RANGE of an executable whose environment does not set it
+DEFAULT_DISCOVERY_RANGE = 'LOCALHOST'
+
+
+def local_discovery(environ: dict[str, str] | None = None) -> bool:
+    """Set ``ROS_AUTOMATIC_DISCOVERY_RANGE`` to :data:`DEFAULT_DISCOVERY_RANGE` in
+    ``environ`` (default ``os.environ``) if it is unset or empty; True if it was set here."""
+    env = os.environ if environ is None else environ
+    if env.get('ROS_AUTOMATIC_DISCOVERY_RANGE'):
+        return False
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = DEFAULT_DISCOVERY_RANGE
+    return True
+
+
+def executable_startup(exit_code: int) -> None:
+    """First thing in a process started as one of :data:`EXECUTABLES` (nothing otherwise:
+    a test run or a Python session that imports the package keeps its environment):
+    :func:`local_discovery` and :func:`quiet_interrupts`."""
+    if started_as_executable():
+        local_discovery()
+        quiet_interrupts(exit_code)
 
 
 def quiet_interrupts(exit_code: int) -> bool:

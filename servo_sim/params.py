@@ -284,6 +284,9 @@ _PLANT = (
     _f('stall_timeout', 5.0, 's', 'Lockstep: warn and report a stall when the command of a '
        'tick has not arrived after this wall time (and warn once when a tick has been held '
        'this long).', low=0.0, low_open=True),
+    _f('command_timeout', 0.1, 's', 'Real time: when no drive_command has arrived for this '
+       'wall time, apply the safe state of a servo drive (0 V) and report it in the '
+       'diagnostics (WARN) until commands come again; 0: never.', low=0.0),
     Param('hold_at_tick', int, 0, 'tick', 'Lockstep: after advancing to this tick, keep it '
           'unpublished (the loop waits) until this parameter is set again, so that '
           'parameters set meanwhile, on any node, apply exactly from this tick '

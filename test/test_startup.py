@@ -72,3 +72,29 @@ def test_the_executables_are_setup_pys():
                    if isinstance(node, ast.Assign)
                    and getattr(node.targets[0], 'id', '') == 'CONSOLE_SCRIPTS')
     assert {entry.split('=')[0].strip() for entry in scripts} == _startup.EXECUTABLES
+
+
+@pytest.mark.parametrize('argv0, given, expected', [
+    ('/x/lib/servo_sim/plant', None, 'LOCALHOST'),         # unset: this host only
+    ('/x/lib/servo_sim/plant', '', 'LOCALHOST'),           # empty counts as unset
+    ('/x/bin/experiment', 'SUBNET', 'SUBNET'),             # the user's choice is kept
+    ('/x/bin/replay', 'OFF', 'OFF'),
+    ('/usr/bin/python3', None, None),                      # not an executable: untouched
+])
+def test_executables_keep_discovery_on_this_host_unless_told(argv0, given, expected):
+    """What a process of servo_sim's executables (and so every process it starts) has in
+    ROS_AUTOMATIC_DISCOVERY_RANGE once ``servo_sim.nodes`` / ``servo_sim.cli`` is imported,
+    which is before rclpy is (rcl reads the variable at rclpy.init)."""
+    import os
+    env = {k: v for k, v in os.environ.items() if k != 'ROS_AUTOMATIC_DISCOVERY_RANGE'}
+    if given is not None:
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = given
+    package = 'servo_sim.cli' if argv0.endswith(('experiment', 'replay')) else 'servo_sim.nodes'
+    script = (f'import sys\nsys.argv[0] = {argv0!r}\nimport {package}, os, subprocess\n'
+              f'print(os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE"))\n'
+              f'print(subprocess.run(["printenv", "ROS_AUTOMATIC_DISCOVERY_RANGE"], '
+              f'capture_output=True, text=True).stdout.strip() or None)\n')
+    done = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                          env=env, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == [str(expected)] * 2   # its own and its children's

@@ -22,6 +22,8 @@ to the file.  Times are integer nanoseconds.
 
 from __future__ import annotations
 
+import errno
+import os
 import struct
 import zlib
 from typing import IO, Any, Dict, Iterable, List, Mapping, Optional, Tuple
@@ -33,7 +35,7 @@ from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Header,
 
 from servo_sim.errors import BagError
 
-__all__ = ['COMPRESSIONS', 'MAGIC', 'McapFileWriter']
+__all__ = ['COMPRESSIONS', 'MAGIC', 'McapFileWriter', 'close_damaged']
 
 MAGIC = b'\x89MCAP0\r\n'
 """The MCAP magic at both ends of a file."""
@@ -118,11 +120,23 @@ class McapFileWriter:
         self._chunk_count = 0
         self._metadata_count = 0
         self._finished = False
+        # what the stream holds for sure: (position, messages per channel, messages, first
+        # and last log time) at the last successful flush() (see :meth:`durable`)
+        self._durable: Tuple[int, Dict[int, int], int, int, int] = (0, {}, 0, 0, 0)
 
     # -- records -----------------------------------------------------------------------------
 
     def _write(self, data: bytes) -> None:
-        self._stream.write(data)
+        """Write all of ``data`` (an unbuffered file may take it in parts); OSError if the
+        stream takes nothing."""
+        written = self._stream.write(data)
+        if written is not None and written < len(data):
+            view = memoryview(data)[written:]
+            while view:
+                more = self._stream.write(view)
+                if not more:
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+                view = view[more:]
         self._pos += len(data)
 
     def _flush_records(self) -> None:
@@ -318,6 +332,15 @@ class McapFileWriter:
         self._finalize_chunk(records=records)
         self._flush_records()
         self._stream.flush()
+        self._durable = (self._pos, dict(self._counts), self._message_count,
+                         self._start_time, self._end_time)
+
+    @property
+    def durable(self) -> Tuple[int, Dict[int, int], int, int, int]:
+        """At the last successful :meth:`flush`: bytes in the stream, messages per channel
+        id, messages, first and last log time [ns] (what a failed write cannot take back:
+        :func:`close_damaged` cuts the file there)."""
+        return self._durable
 
     # -- end -----------------------------------------------------------------------------
 
@@ -365,3 +388,19 @@ class McapFileWriter:
                summary_crc=crc).write(self._records)
         self._flush_records()
         self._write(MAGIC)
+
+
+def close_damaged(fd: int, position: int) -> None:
+    """End an MCAP file whose writing failed (no space left, an I/O error): cut it at
+    ``position`` (the end of its last flushed record, :attr:`McapFileWriter.durable`) and
+    write DataEnd and a Footer without a summary section (valid MCAP: readers scan it) on
+    the file descriptor ``fd``.  OSError if even that cannot be written."""
+    tail = RecordBuilder()
+    DataEnd(0).write(tail)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(tail)
+    data = tail.end() + MAGIC
+    os.ftruncate(fd, position)
+    written = os.pwrite(fd, data, position)
+    if written != len(data):
+        raise OSError(28, 'No space left on device')
+    os.fsync(fd)

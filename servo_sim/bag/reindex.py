@@ -22,7 +22,7 @@ from mcap.writer import Writer as McapWriter
 from servo_sim.bag.metadata import (build_metadata, METADATA_FILE, read_metadata_file,
                                     serialized_metadata, write_metadata_file)
 from servo_sim.bag.reader import BagReader, find_mcap_file
-from servo_sim.bag.writer import CUSTOM_DATA_RECORD, LIBRARY, ROSBAG2_RECORD
+from servo_sim.bag.writer import CUSTOM_DATA_RECORD, LIBRARY, RESERVE_FILE, ROSBAG2_RECORD
 from servo_sim.errors import BagError
 
 __all__ = ['reindex']
@@ -101,4 +101,6 @@ def reindex(bag_dir: Union[str, Path], *, repair: bool = True) -> Dict[str, Any]
         if repair and not reader.complete:
             _rewrite(reader, info)
     write_metadata_file(bag_dir, info)
+    # the space a killed writer held for ending its bag (BagWriter's reserve)
+    (bag_dir / RESERVE_FILE).unlink(missing_ok=True)
     return info

@@ -15,18 +15,26 @@ traffic pauses), also one that holds only such records, so the topics added befo
 survive a SIGKILL even before the first message. The ``metadata`` and ``custom_data``
 records are written and flushed at creation, so a killed bag still carries the
 configuration that produced it.
+
+Disk trouble (no space left, an I/O error): the file is written unbuffered, and a write
+that fails ends the bag at once: the file is cut after its last flushed chunk and closed
+with a Footer without summary (valid MCAP, read by scanning), and metadata.yaml lists what
+that part holds, so the bag stays readable (mcap library, rosbags, BagReader); the BagError
+raised says so.  To have room for that ending, the writer keeps :data:`RESERVE_BYTES`
+allocated in the bag directory (:data:`RESERVE_FILE`) while it writes and frees them first.
 Not thread-safe. Pure module: it must not import rclpy.
 """
 
 from __future__ import annotations
 
+import errno
 from importlib.metadata import PackageNotFoundError, version
 import os
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, Dict, Iterable, List, Mapping, Optional, Tuple, Type, Union
 
-from servo_sim.bag.mcap_file import McapFileWriter
+from servo_sim.bag.mcap_file import close_damaged, McapFileWriter
 from servo_sim.bag.metadata import (
     build_metadata, METADATA_FILE, serialized_metadata, TopicInfo, write_metadata_file)
 from servo_sim.bag.msgdefs import (
@@ -37,6 +45,10 @@ from servo_sim.errors import BagError, BagExistsError
 __all__ = ['BagWriter', 'CUSTOM_DATA_RECORD', 'DEFAULT_CHUNK_MESSAGES', 'DEFAULT_CHUNK_SIZE',
            'DERIVED_FILES', 'ROSBAG2_RECORD', 'existing_bag', 'remove_bag']
 
+RESERVE_FILE = '.servo_sim_reserve'
+"""Space held in the bag directory while writing, freed to end the bag on a full disk."""
+RESERVE_BYTES = 256 * 1024
+"""Size of RESERVE_FILE: the Footer and metadata.yaml of the bag need a few KiB of it."""
 DEFAULT_CHUNK_SIZE = 64 * 1024
 """Chunk size limit in bytes of uncompressed records (rosbag2's default is 768 KiB)."""
 DEFAULT_CHUNK_MESSAGES = 100
@@ -95,7 +107,7 @@ def remove_bag(path: Union[str, Path], *, overwrite: bool,
     kept = {Path(k).absolute() for k in keep}
     try:
         for old in sorted(path.iterdir()):
-            if (old.name == METADATA_FILE or old.suffix == '.mcap'
+            if (old.name in (METADATA_FILE, RESERVE_FILE) or old.suffix == '.mcap'
                     or old.name in DERIVED_FILES) and old.absolute() not in kept:
                 old.unlink()
     except OSError as err:
@@ -149,9 +161,9 @@ class BagWriter:
                 self._mcap.add_metadata(name, value)
             if self._custom_data:
                 self._mcap.add_metadata(CUSTOM_DATA_RECORD, dict(self._custom_data))
-            self._file.flush()
         except OSError as err:
             self._file.close()
+            self._free_reserve()
             raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
 
     def _create(self, overwrite: bool, keep: Iterable[Union[str, Path]]) -> IO[bytes]:
@@ -159,9 +171,66 @@ class BagWriter:
         remove_bag(self.path, overwrite=overwrite, keep=keep)
         try:
             self.path.mkdir(parents=True, exist_ok=True)
-            return open(self.mcap_path, 'xb')
+            self._reserve_space()
+            return open(self.mcap_path, 'xb', buffering=0)
         except OSError as err:
+            self._free_reserve()
             raise BagError(f'{self.path}: cannot create bag: {err.strerror or err}') from err
+
+    def _reserve_space(self) -> None:
+        """Allocate RESERVE_BYTES in RESERVE_FILE (real blocks, not a sparse file)."""
+        with open(self.path / RESERVE_FILE, 'wb') as fh:
+            try:
+                os.posix_fallocate(fh.fileno(), 0, RESERVE_BYTES)
+            except OSError as err:
+                if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL):
+                    raise
+                fh.write(bytes(RESERVE_BYTES))   # a file system without fallocate
+                fh.flush()
+                os.fsync(fh.fileno())
+
+    def _free_reserve(self) -> None:
+        try:
+            (self.path / RESERVE_FILE).unlink()
+        except FileNotFoundError:
+            pass
+        except OSError:
+            pass   # a directory that became unwritable: the reserve stays (remove_bag)
+
+    def _damaged(self, err: OSError, doing: str = 'write') -> BagError:
+        """End the bag after a failed write (see the module docstring); the BagError to
+        raise, one line saying what the bag now holds."""
+        why = err.strerror or str(err)
+        where = f'{self.mcap_path}: cannot {doing}: {why}'
+        if self._info is not None:
+            return BagError(where)
+        position, counts, _, start, end = self._mcap.durable
+        self._sent.clear()
+        self._free_reserve()
+        topics = [TopicInfo(t.name, t.msgtype, counts.get(cid, 0), t.serialization_format,
+                            t.offered_qos_profiles, t.type_description_hash)
+                  for cid, t in self._topics.items()]
+        kept = sum(counts.values())
+        info = build_metadata(file_name=self.mcap_path.name, topics=topics,
+                              start_ns=start if kept else None, end_ns=end if kept else None,
+                              custom_data={**self._custom_data, 'servo_sim.damaged': where})
+        self._info = info
+        try:
+            close_damaged(self._file.fileno(), position)
+        except OSError as again:
+            return BagError(f'{where}; the file could not be ended either '
+                            f'({again.strerror or again}): free space, then reindex '
+                            f'{self.path} keeps what was flushed')
+        finally:
+            self._file.close()
+        try:
+            write_metadata_file(self.path, info)
+        except BagError as again:
+            return BagError(f'{where}; the .mcap keeps {kept} messages up to '
+                            f'{end * 1e-9:.3f} s, but {again}: reindex {self.path} writes '
+                            f'metadata.yaml')
+        return BagError(f'{where}; the bag is closed with the {kept} messages written '
+                        f'before (up to {end * 1e-9:.3f} s) and stays readable')
 
     # --- context manager ----------------------------------------------------------------
 
@@ -206,7 +275,7 @@ class BagWriter:
                 name, 'cdr', schema_id,
                 {'offered_qos_profiles': qos, 'topic_type_hash': type_hash})
         except OSError as err:
-            raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
+            raise self._damaged(err) from err
         self._topic_ids[name] = channel_id
         self._topics[channel_id] = TopicInfo(name, msgtype, 0, 'cdr', qos, type_hash)
         self._sent[channel_id] = 0
@@ -256,7 +325,7 @@ class BagWriter:
         try:
             self._add_messages(records)
         except OSError as err:
-            raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
+            raise self._damaged(err) from err
         if bad:
             raise BagError(f'{self.mcap_path}: {bad}')
 
@@ -267,7 +336,7 @@ class BagWriter:
         try:
             self._mcap.flush(records=True)
         except OSError as err:
-            raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
+            raise self._damaged(err) from err
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """Write an MCAP metadata record now (str -> str), e.g. results at the end of a run."""
@@ -279,7 +348,7 @@ class BagWriter:
             self._mcap.add_metadata(name, record)
             self._file.flush()
         except OSError as err:
-            raise BagError(f'{self.mcap_path}: cannot write: {err.strerror or err}') from err
+            raise self._damaged(err) from err
 
     def set_custom_data(self, key: str, value: str) -> None:
         """Set one custom_data entry of metadata.yaml (written by finish())."""
@@ -329,17 +398,20 @@ class BagWriter:
                               start_ns=self._mcap.message_start_time if seen else None,
                               end_ns=self._mcap.message_end_time if seen else None,
                               custom_data=self._custom_data)
-        self._info = info
-        self._sent.clear()
         try:
             self._mcap.add_metadata(ROSBAG2_RECORD,
                                     {'serialized_metadata': serialized_metadata(info)})
             self._mcap.finish()
-            self._file.flush()
             os.fsync(self._file.fileno())
         except OSError as err:
-            raise BagError(f'{self.mcap_path}: cannot finish: {err.strerror or err}') from err
-        finally:
-            self._file.close()
-        write_metadata_file(self.path, info)
+            raise self._damaged(err, 'finish') from err
+        self._info = info
+        self._sent.clear()
+        self._file.close()
+        try:
+            write_metadata_file(self.path, info)
+        except BagError as err:
+            raise BagError(f'{err}; the .mcap is complete: reindex {self.path} writes '
+                           f'metadata.yaml') from err
+        self._free_reserve()
         return info

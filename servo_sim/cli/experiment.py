@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from servo_sim.bag.metadata import METADATA_FILE
 from servo_sim.bag.writer import remove_bag
 from servo_sim.cli.report import metrics_table as report_table, write_metrics
 from servo_sim.core.engine import duration_ticks
@@ -508,7 +509,7 @@ class Runner:
     def _died(self, name: str, code: int) -> ExperimentError:
         """The one-line error of a node process that exited (with ``code``) before its time."""
         why = f'log: {self._log_tail(name)}'
-        if name == RECORDER:
+        if name == RECORDER and not (self.out / METADATA_FILE).exists():
             why += f'; the bag is unfinished: reindex {self.out} rebuilds its metadata'
         return ExperimentError(f'node {name} (pid {self.procs[name].pid}) exited with code '
                                f'{code} at tick {max(self.last_stamp, 0) // self.ts_ns}; {why}')

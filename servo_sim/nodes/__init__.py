@@ -1,6 +1,7 @@
 """servo_sim's ROS nodes, one module per node."""
 
-from servo_sim._startup import quiet_interrupts
+from servo_sim._startup import executable_startup
 
-# a node stopped while it starts up exits 0, as one stopped later does
-quiet_interrupts(0)
+# DDS discovery on this host unless set; a node stopped while it starts up exits 0,
+# as one stopped later does
+executable_startup(0)

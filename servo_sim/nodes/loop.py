@@ -33,14 +33,17 @@ class TickInputs:
         self._latest: dict[str, Any] = {}
         self.done_ns = -1  # lockstep: the newest tick returned [ns]
         self.restarted = False  # lockstep: tick 0 came again after later ticks (a new run)
+        self._again: dict[str, Any] = {}  # lockstep: inputs stamped 0 again, by name
 
     def put(self, name: str, stamp_ns: int, value: Any) -> tuple[Any, ...] | None:
         """Store one input; return all inputs of a tick when it is complete.
 
         Lockstep: each tick is returned once.  An input stamped at or before the newest tick
         returned is dropped (a tick again: a restarted upstream node's transient-local
-        history, a second graph), except tick 0 after later ticks: a new run (a restarted
-        plant, ``replay --loop``), which sets ``restarted`` and starts afresh.
+        history, a second graph), except tick 0 after later ticks once *every* input has
+        brought it again: a new run (a restarted plant, ``replay --loop``), which sets
+        ``restarted`` and starts afresh.  An upstream node restarted early in a run replays
+        its history from tick 0 on one input only, so the run goes on.
         """
         if not self.lockstep:
             self._latest[name] = value
@@ -50,9 +53,15 @@ class TickInputs:
         if stamp_ns <= self.done_ns:
             if stamp_ns != 0 or self.done_ns == 0:
                 return None
+            again = self._again
+            again[name] = value
+            if len(again) < len(self.names):
+                return None
+            self._again = {}
             self._by_stamp.clear()
-            self.done_ns = -1
+            self.done_ns = 0
             self.restarted = True
+            return tuple(map(again.__getitem__, self.names))
         if len(self.names) == 1:
             self.done_ns = stamp_ns
             return (value,)
@@ -66,6 +75,8 @@ class TickInputs:
             for stamp in [s for s in by_stamp if s < stamp_ns]:
                 del by_stamp[stamp]
         self.done_ns = stamp_ns
+        if self._again:  # tick 0 again on some inputs only: not a new run
+            self._again = {}
         return tuple(map(slot.__getitem__, self.names))
 
 

@@ -8,9 +8,10 @@ so that changes set meanwhile on any node apply exactly from T (``experiment --s
 
 realtime: a deadline-sleep loop in its own thread advances every Ts of wall time with the
 latest command (ZOH); late periods are caught up, not skipped, and counted as deadline
-misses.  Loop latency = wall time from publishing tick k to receiving the command stamped
-t_k.  Both modes publish ``diagnostics`` once a second, and at once when the run ends or
-a tick is held.
+misses.  When no command has arrived for ``command_timeout`` the drive's safe state (0 V)
+is applied until commands come again (diagnostics WARN meanwhile).  Loop latency = wall
+time from publishing tick k to receiving the command stamped t_k.  Both modes publish
+``diagnostics`` once a second, and at once when the run ends or a tick is held.
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ from servo_sim.nodes.runtime import (LATEST_QOS, LOOP_QOS, main_for, raw_publish
 from servo_sim.params import PLANT, seconds_to_ns, tick_ns
 
 _HOUSEKEEPING_S = 0.05
+#: The diagnostics message of a real-time plant in the drive's safe state (0 V applied).
+SAFE_STATE = 'safe state: no drive_command within command_timeout, 0 V applied'
 #: The diagnostics message of a plant holding a tick (``hold_at_tick``; value ``tick``).
 HELD = 'held: waiting for hold_at_tick to change'
 #: The diagnostics message of a plant whose run is over (``duration`` reached).
@@ -74,6 +77,12 @@ class PlantNode(Node):
         self.latest_command = 0.0
         self.deadline_misses = 0
         self.stalled = False
+        # real time: wall time [ns] of the newest command, the safe state (0 V) and how often
+        # it was entered; _safe_changed asks the executor thread for diagnostics at once
+        self._command_at = 0
+        self.safe_state = False
+        self.safe_state_entries = 0
+        self._safe_changed = False
         # tick -> wall time [ns] of its publish, oldest first
         self._published_at: OrderedDict[int, int] = OrderedDict()
         self._latency_ns: deque[int] = deque(maxlen=_WINDOW)
@@ -213,6 +222,7 @@ class PlantNode(Node):
             self._latency_ns.append(time.monotonic_ns() - sent)
         if not self.lockstep:
             self.latest_command = volts
+            self._command_at = time.monotonic_ns()
             return
         if not self.started or self.done or self.held or stamp != self.k * self.ts_ns:
             return
@@ -292,7 +302,8 @@ class PlantNode(Node):
                 f'{self.k * self.ts_ns * 1e-9:.6f} s for '
                 f'{now - self._last_progress:.1f} s (drive_command has {publishers} '
                 f'publisher(s))')
-        if now - self._last_diag >= 1.0:
+        if now - self._last_diag >= 1.0 or self._safe_changed:
+            self._safe_changed = False
             self._publish_diagnostics()
 
     # -- real time -----------------------------------------------------------------------
@@ -301,6 +312,7 @@ class PlantNode(Node):
         clock = time.monotonic_ns
         next_deadline = clock() + period
         last = clock()
+        self._command_at = max(self._command_at, last)  # the graph has a timeout from now
         self._publish_state()
         while not self._stop.is_set():
             delay = next_deadline - clock()
@@ -314,7 +326,7 @@ class PlantNode(Node):
             self.params.apply_pending()
             if self._past_end():
                 break  # a shorter duration, set at run time
-            self.plant.advance(self.latest_command, period, self.disturbance)
+            self.plant.advance(self._command(now), period, self.disturbance)
             self.k += 1
             self._published_at[self.k] = clock()
             if len(self._published_at) > _WINDOW:
@@ -325,10 +337,33 @@ class PlantNode(Node):
             if self._past_end():
                 break  # finished from this thread: before the loop's last outputs arrive
 
+    def _command(self, now_ns: int) -> float:
+        """The command [V] of this period: the latest, or the safe state's 0 V once none has
+        arrived for ``command_timeout`` (entering and leaving it is logged once each)."""
+        timeout = self.params.values['command_timeout']
+        silent_s = (now_ns - self._command_at) * 1e-9
+        if timeout > 0.0 and silent_s > timeout:
+            if not self.safe_state:
+                self.safe_state = True
+                self.safe_state_entries += 1
+                self._safe_changed = True
+                self.get_logger().warning(
+                    f'safe state at tick {self.k}: no drive_command for {silent_s:.3f} s '
+                    f'(command_timeout {timeout:g} s): applying 0 V until commands come again')
+            return 0.0
+        if self.safe_state:
+            self.safe_state = False
+            self._safe_changed = True
+            self.get_logger().info(f'commands are back at tick {self.k}: safe state left')
+        return self.latest_command
+
     def statistics(self) -> dict[str, float]:
         """Real-time figures: deadline misses, period and latency percentiles [us]."""
         out: dict[str, float] = {'tick': float(self.k),
                                  'deadline_misses': float(self.deadline_misses)}
+        if not self.lockstep:
+            out['safe_state'] = float(self.safe_state)
+            out['safe_state_entries'] = float(self.safe_state_entries)
         for name, data in (('period', self._period_ns), ('latency', self._latency_ns)):
             if data:
                 # one C-level copy: the other thread may append meanwhile
@@ -341,12 +376,13 @@ class PlantNode(Node):
     def _publish_diagnostics(self) -> None:
         self._last_diag = time.monotonic()
         stats = self.statistics()
+        level = (DiagnosticStatus.ERROR if self.stalled else
+                 DiagnosticStatus.WARN if self.safe_state else DiagnosticStatus.OK)
         status = DiagnosticStatus(
-            level=DiagnosticStatus.ERROR if self.stalled else DiagnosticStatus.OK,
-            name=f'{self.get_name()}: servo loop', hardware_id=self.names[0],
+            level=level, name=f'{self.get_name()}: servo loop', hardware_id=self.names[0],
             message=(HELD if self.held else 'stalled: waiting for drive_command' if self.stalled
-                     else FINISHED if self.done else 'running' if self.started
-                     else 'waiting to start'))
+                     else FINISHED if self.done else SAFE_STATE if self.safe_state
+                     else 'running' if self.started else 'waiting to start'))
         status.values = [KeyValue(key='mode', value=self.params.values['mode'])] + [
             KeyValue(key=key, value=f'{value:g}') for key, value in stats.items()]
         msg = DiagnosticArray(status=[status])

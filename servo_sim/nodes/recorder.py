@@ -136,6 +136,7 @@ class RecorderNode(Node):
         self.changes: list[dict[str, Any]] = []
         self._loop_counts: dict[int, int] = {}  # distinct ticks per loop channel
         self._newest: dict[int, int] = {}  # newest counted stamp [ns] per loop channel
+        self.repeated: dict[int, int] = {}  # loop messages dropped per channel: a tick again
         self._subs_by_channel: dict[int, Any] = {}
         self._need_publisher: set[int] = set()
         for topic, msg_type, type_name in LOOP_TOPICS:
@@ -167,8 +168,9 @@ class RecorderNode(Node):
                 self._crowded.add(channel)
                 self.get_logger().error(
                     f'{sub.topic_name} has {count} publishers: another graph runs in this ROS '
-                    f'domain and namespace, and its messages are recorded too (start one '
-                    f'under another namespace or ROS_DOMAIN_ID)')
+                    f'domain and namespace, and its ticks mix into the bag (start one '
+                    f'under another namespace or ROS_DOMAIN_ID), or a node was restarted and '
+                    f'its old publisher has not expired yet')
 
     def _check_ready(self) -> None:
         """Publish ``~/ready`` once every loop topic has a matched publisher and every
@@ -244,18 +246,22 @@ class RecorderNode(Node):
             if stamp < 0:
                 self._reject(channel, BagError(f'negative log time {stamp} ns'))
                 continue
+            if stamp <= newest[channel]:
+                # a tick again (a restarted publisher's transient-local history, a second
+                # graph): the bag keeps one message per tick and topic, the first
+                self._repeated_tick(channel, stamp)
+                continue
             keep((channel, data, stamp, stamp))
             if stamp > last:
                 last = stamp
-            if stamp > newest[channel]:  # not a repeated or older tick (a second graph's)
-                newest[channel] = stamp
-                counts[channel] += 1
+            newest[channel] = stamp
+            counts[channel] += 1
         queue.clear()
         self.last_stamp = last
         try:
             self.writer.write_many(batch)
-        except BagError as err:  # the disk: cannot write
-            self._reject(batch[0][0], err)
+        except BagError as err:
+            self._write_failed(batch[0][0], err)
         most = max(counts.values())
         if most >= self._stop_at and self.complete():
             self.get_logger().info(f'recorded {self.stop_after} ticks on every loop topic')
@@ -264,6 +270,21 @@ class RecorderNode(Node):
             return
         # no loop topic can reach stop_after_ticks in fewer messages than this
         self._drain_at = max(1, min(self.writer.chunk_room, self._stop_at - most))
+
+    def _repeated_tick(self, channel: int, stamp: int) -> None:
+        """Count a loop message whose tick the bag already holds (logged once per topic)."""
+        count = self.repeated.get(channel, 0)
+        self.repeated[channel] = count + 1
+        if not count:
+            self.get_logger().warning(
+                f'{self._subs_by_channel[channel].topic_name}: tick {stamp} ns again (the '
+                f'bag holds tick {self._newest[channel]} ns already): a restarted publisher '
+                f'replays its history, or a second graph publishes; the bag keeps the first '
+                f'message of each tick')
+
+    def repeated_ticks(self) -> dict[str, int]:
+        """Loop messages dropped because their tick was recorded already, per topic."""
+        return {self._subs_by_channel[c].topic_name: n for c, n in self.repeated.items()}
 
     def _on_stamped(self, channel: int, data: bytes) -> None:
         self._write_other(channel, data, lambda: stamp_of(data))
@@ -309,11 +330,22 @@ class RecorderNode(Node):
             return False
         try:
             self.writer.write(channel, data, log_time())
-        except (StructError, BagError) as err:
+        except StructError as err:
             self._reject(channel, err)
+            return False
+        except BagError as err:
+            self._write_failed(channel, err)
             return False
         self._drain_at = 1  # it took room in the open chunk: recount at the next loop message
         return True
+
+    def _write_failed(self, channel: int, err: BagError) -> None:
+        """A message the writer refused: dropped (a bad time); if the disk failed (the
+        writer ended the bag, see BagWriter), the recorder stops: ``err`` is raised out of
+        the executor and the node exits with it (one line, exit 2)."""
+        if self.writer.finished:
+            raise err
+        self._reject(channel, err)
 
     def _reject(self, channel: int, err: Exception) -> None:
         """A message without a usable stamp (truncated, negative time): log it, drop it."""
@@ -356,6 +388,13 @@ class RecorderNode(Node):
                 text = json.dumps(self.changes)
                 self.writer.set_custom_data('servo_sim.parameter_changes', text)
                 self.writer.add_metadata('servo_sim.parameter_changes', {'changes': text})
+            repeated = self.repeated_ticks()
+            if repeated:
+                text = json.dumps(repeated)
+                self.writer.set_custom_data('servo_sim.repeated_ticks', text)
+                self.writer.add_metadata('servo_sim.repeated_ticks', {'topics': text})
+                self.get_logger().info(f'dropped {sum(repeated.values())} repeated loop '
+                                       f'messages: {text}')
             self.writer.finish()
 
     def destroy_node(self) -> None:

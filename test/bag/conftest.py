@@ -3,6 +3,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Tuple
 
+from disk_support import small_disk_at  # test/ (pytest pythonpath), shared with test/nodes
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 import pytest
@@ -104,3 +105,6 @@ def write_sample_bag(path: Path, **kwargs) -> Sample:
 def sample(tmp_path) -> Sample:
     """A finished sample bag in tmp_path/sample."""
     return write_sample_bag(tmp_path / 'sample')
+
+
+small_disk = pytest.fixture(small_disk_at)

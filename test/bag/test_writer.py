@@ -417,3 +417,36 @@ def test_write_many_stops_at_a_bad_message(tmp_path, bad, match):
     assert got == [(1, 1), (2, 2), (3, 4)]
     with pytest.raises(BagError, match='already finished'):
         writer.write_many(good)
+
+
+def test_a_full_disk_ends_the_bag_readable(small_disk):
+    """Written until a 1 MiB file system is full: the write that fails raises one BagError
+    that says what the bag holds; the bag is closed at its last flushed chunk, and the mcap
+    library, rosbags and BagReader all read the same messages, every tick once from 0."""
+    from servo_sim.bag.writer import RESERVE_FILE
+    from servo_sim.core.cdr import encode_joint_state
+    out = small_disk / 'bag'
+    writer = BagWriter(out, compression='none')
+    assert (out / RESERVE_FILE).stat().st_blocks * 512 >= 256 * 1024
+    channel = writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+    payload = 'x' * 400   # ~0.5 kB a message: the disk is full after ~2,000 of them
+    with pytest.raises(BagError) as caught:
+        for k in range(100_000):
+            writer.write(channel, encode_joint_state(stamp_ns=k * TS_NS, names=(payload,),
+                                                     position=(0.001 * k,)), k * TS_NS)
+    message = str(caught.value)
+    assert '\n' not in message
+    assert 'cannot write: No space left on device; the bag is closed with the ' in message
+    kept = int(message.split('closed with the ')[1].split()[0])
+    assert 1000 < kept < k
+    assert writer.finished and not (out / RESERVE_FILE).exists()
+    with open(out / 'bag_0.mcap', 'rb') as fh:
+        stamps = [m.log_time for _, _, m in make_reader(fh).iter_messages()]
+    assert stamps == [i * TS_NS for i in range(kept)]
+    with RosbagsReader(out) as reader:
+        assert reader.message_count == kept
+        assert [t for _, t, _ in reader.messages()] == stamps
+    with BagReader(out) as reader:
+        assert reader.message_count == kept
+        assert 'No space left on device' in reader.custom_data['servo_sim.damaged']
+    writer.finish()   # idempotent: nothing more to do

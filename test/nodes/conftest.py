@@ -9,6 +9,10 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
+from disk_support import small_disk_at  # test/ (pytest pythonpath), shared with test/bag
+
+small_disk = pytest.fixture(small_disk_at)
+
 
 @pytest.fixture
 def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:

@@ -85,3 +85,28 @@ def node_under_test(command: list[str], env: dict[str, str], *,
         rclpy.try_shutdown()
         proc.send_signal(signal.SIGINT)
         _, under.stderr = proc.communicate(timeout=15)
+
+
+def loop_stamps(bag: Path) -> dict[str, list[int]]:
+    """Log times [ns] per topic of ``bag``'s MCAP file, read with the mcap library (not
+    servo_sim's reader); the bag's metadata.yaml must agree with it (read by rosbags)."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Reader
+    stamps: dict[str, list[int]] = {}
+    (mcap,) = bag.glob('*.mcap')
+    with open(mcap, 'rb') as fh:
+        for _, channel, message in make_reader(fh).iter_messages(log_time_order=False):
+            stamps.setdefault(channel.topic, []).append(message.log_time)
+    with Reader(bag) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections if c.msgcount}
+    found = {topic: len(times) for topic, times in stamps.items()}
+    assert counts == found, (counts, found)
+    return stamps
+
+
+def assert_every_tick_once(stamps: list[int], ts_ns: int, topic: str) -> None:
+    """``stamps`` are ticks 0, 1, 2, ... of ``ts_ns`` each: none lost, none twice."""
+    expected = [k * ts_ns for k in range(len(stamps))]
+    assert stamps == expected, (
+        f'{topic}: {len(stamps)} messages, first difference at index '
+        f'{next(i for i, (a, b) in enumerate(zip(stamps, expected)) if a != b)}')

@@ -16,11 +16,14 @@ import pytest
 
 from servo_sim.bag.reader import BagReader
 from servo_sim.bag.trace import read_trace
+from servo_sim.bag.writer import RESERVE_FILE
+from servo_sim.cli.experiment import stop_processes
 from servo_sim.core.engine import Change, simulate
 from servo_sim.params import defaults
-from servo_sim.presets import PRESETS
+from servo_sim.presets import PRESETS, run_nodes
 
-from graph_support import alive, children_of, exe, node_under_test, run_experiment
+from graph_support import (alive, assert_every_tick_once, children_of, exe, loop_stamps,
+                           node_under_test, run_experiment)
 
 #: every tick, rad (SPEC §6: the graph reproduces the engine to 1e-9 rad)
 EXACT = 1e-9
@@ -312,16 +315,29 @@ def _node_pid(children: list[int], name: str) -> int:
     pytest.fail(f'no {name} process among {children}')
 
 
-@pytest.mark.parametrize('node, says', [
-    ('encoder', 'log: '),
-    ('recorder', 'the bag is unfinished: reindex '),
-])
-def test_killed_node_fails_the_run_and_leaves_nothing(node, says, start_runner, tmp_path):
+#: loop topics the recorder writes once per tick (the others: diagnostics, parameter events)
+TICK_TOPICS = ('/clock', '/joint_states', '/motor_state', '/measured_joint_states',
+               '/reference', '/controller_command', '/lead_command', '/drive_command')
+
+
+@pytest.mark.parametrize('node', run_nodes())
+def test_killed_node_fails_the_run_and_leaves_nothing(node, ros_env, start_runner, tmp_path):
+    """SIGKILL of any one node mid-run: the runner ends (under 1 s after the kill on an idle
+    machine here; not asserted), exit 1, one line naming the node and the tick; no process
+    is left; the bag holds every tick up to the fault once (read by the mcap library, its
+    metadata by rosbags); when the recorder itself dies, ``reindex`` repairs the bag, losing
+    at most one chunk (100 messages)."""
     import os
+    if node == 'plant':   # this run also checks the discovery default of the executables
+        ros_env.pop('ROS_AUTOMATIC_DISCOVERY_RANGE')
     bag = tmp_path / 'killed'
     runner = start_runner(['linear', '--out', str(bag), '--duration', '600'])
     children = _wait_running(runner, bag)
     assert len(children) == 7
+    if node == 'plant':
+        for pid in children:
+            environ = Path(f'/proc/{pid}/environ').read_bytes().split(b'\0')
+            assert b'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST' in environ
     victim = _node_pid(children, node)
     killed_at = time.monotonic()
     os.kill(victim, signal.SIGKILL)
@@ -329,10 +345,144 @@ def test_killed_node_fails_the_run_and_leaves_nothing(node, says, start_runner, 
     elapsed = time.monotonic() - killed_at
     assert runner.returncode == 1
     assert len(stderr.strip().splitlines()) == 1, stderr
-    assert f'node {node} (pid {victim}) exited with code -9 at tick ' in stderr
-    assert says + (f'{bag} rebuilds its metadata' if node == 'recorder' else '') in stderr
-    assert elapsed < 10.0
+    found = re.search(rf'node {node} \(pid {victim}\) exited with code -9 at tick (\d+); '
+                      rf'log: ', stderr)
+    assert found, stderr
+    fault_tick = int(found.group(1))
+    assert elapsed < 10.0   # a hang guard; the time itself is measured, not asserted
     assert not [pid for pid in children if alive(pid)]
+    ts_ns = 1_000_000
+    if node == 'recorder':
+        assert f'the bag is unfinished: reindex {bag} rebuilds its metadata' in stderr
+        assert not (bag / 'metadata.yaml').exists()
+        assert (bag / RESERVE_FILE).exists()   # the writer's space for ending the bag
+        done = subprocess.run([exe('reindex'), str(bag)], capture_output=True, text=True,
+                              timeout=60)
+        assert done.returncode == 0, done.stderr
+        assert not (bag / RESERVE_FILE).exists()
+    else:
+        assert sorted(p.name for p in bag.iterdir()) == [
+            'killed_0.mcap', 'metadata.yaml', 'params.yaml']
+    stamps = loop_stamps(bag)
+    for topic in TICK_TOPICS:
+        assert_every_tick_once(stamps[topic], ts_ns, topic)
+    recorded = len(stamps['/joint_states'])
+    if node == 'recorder':
+        assert recorded >= fault_tick + 1 - 100, (recorded, fault_tick)
+    else:   # closed properly: every tick the runner saw, and the plant's last one at most
+        assert recorded >= fault_tick + 1, (recorded, fault_tick)
+        short = {topic: len(stamps[topic]) for topic in TICK_TOPICS
+                 if len(stamps[topic]) < recorded - 1}
+        assert not short, (recorded, short)
+
+
+def test_a_full_disk_stops_the_recorder_with_one_line(small_disk, start_runner):
+    """The bag on a 1 MiB file system: when it is full the recorder ends the bag at its last
+    flushed chunk and exits 2 with one line; the runner stops the run and names it; the bag
+    is readable as it is (no reindex), every tick once from 0."""
+    bag = small_disk / 'full'
+    runner = start_runner(['linear', '--out', str(bag), '--duration', '600'])
+    _, stderr = runner.communicate(timeout=120)
+    assert runner.returncode == 1
+    assert len(stderr.strip().splitlines()) == 1, stderr
+    assert re.search(r'node recorder \(pid \d+\) exited with code 2 at tick \d+; log: error: '
+                     r'\S+full_0.mcap: cannot write: No space left on device; the bag is closed '
+                     r'with the \d+ messages written before', stderr), stderr
+    assert 'reindex' not in stderr
+    stamps = loop_stamps(bag)
+    for topic in TICK_TOPICS:
+        assert_every_tick_once(stamps[topic], 1_000_000, topic)
+    assert len(stamps['/joint_states']) > 500
+
+
+def test_a_directory_that_becomes_unwritable_keeps_the_recording(start_runner, tmp_path):
+    """The bag directory made immutable (chattr +i: not even root may add a file) while
+    the loop runs: the .mcap, open already, is finished and complete; metadata.yaml cannot
+    be written, which the recorder says in one line (exit 2) with the way out; once the
+    directory is writable again ``reindex`` writes it and rosbags reads every tick."""
+    import shutil
+    if shutil.which('chattr') is None:
+        pytest.skip('no chattr here')
+    bag = tmp_path / 'locked'
+    runner = start_runner(['linear', '--out', str(bag), '--duration', '4'])
+    _wait_running(runner, bag)
+    locked = subprocess.run(['chattr', '+i', str(bag)], capture_output=True, text=True)
+    if locked.returncode != 0:
+        runner.kill()
+        pytest.skip(f'chattr +i is not allowed here: {locked.stderr.strip()}')
+    try:
+        _, stderr = runner.communicate(timeout=120)
+    finally:
+        subprocess.run(['chattr', '-i', str(bag)], check=True)
+    assert runner.returncode == 1
+    assert len(stderr.strip().splitlines()) == 1, stderr
+    assert re.search(r'node recorder \(pid \d+\) exited with code 2 at tick 4000; log: error: '
+                     r'\S+metadata.yaml: cannot write metadata: Operation not permitted; the '
+                     r'.mcap is complete: reindex \S+locked writes metadata.yaml', stderr), stderr
+    from mcap.reader import make_reader
+    with open(bag / 'locked_0.mcap', 'rb') as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None and summary.statistics.message_count > 8 * 4001
+    done = subprocess.run([exe('reindex'), str(bag)], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 0, done.stderr
+    stamps = loop_stamps(bag)
+    for topic in TICK_TOPICS:
+        assert len(stamps[topic]) == 4001
+        assert_every_tick_once(stamps[topic], 1_000_000, topic)
+
+
+def test_a_restarted_controller_resumes_the_loop(ros_env, tmp_path):
+    """A graph started by hand (lockstep): p_controller SIGKILLed mid-run and started again.
+    The plant waits at the tick in flight; the new controller gets the last 1000 ticks of
+    its inputs from the transient-local history and answers the one the plant waits for;
+    the loop resumes with every tick once on every topic and theta_s equal to an
+    uninterrupted engine run (the P controller has no state).  The replayed commands for
+    ticks already done are dropped downstream and by the recorder, which counts them."""
+    import os
+
+    from servo_sim.cli.experiment import run_config, write_run_file
+    from servo_sim.presets import load
+    _, config = load('linear')
+    bag = tmp_path / 'restarted'
+    bag.mkdir()
+    run = run_config(config, name='linear', out=bag, duration=3.0)
+    run['plant']['autostart'] = True
+    params = write_run_file(run, name='linear')
+    procs: dict[str, subprocess.Popen] = {}
+
+    def start(name: str) -> None:
+        procs[name] = subprocess.Popen([exe(name), '--ros-args', '--params-file', str(params)],
+                                       env=ros_env, stdout=subprocess.DEVNULL,
+                                       stderr=subprocess.PIPE, text=True)
+    try:
+        for name in run_nodes():
+            start(name)
+        mcap = bag / f'{bag.name}_0.mcap'
+        deadline = time.monotonic() + 60
+        while not (mcap.exists() and mcap.stat().st_size > 100_000):
+            assert time.monotonic() < deadline, 'the loop never started'
+            time.sleep(0.05)  # polling an observable condition, not synchronising by sleep
+        os.kill(procs['p_controller'].pid, signal.SIGKILL)
+        procs['p_controller'].communicate(timeout=10)
+        start('p_controller')
+        _, log = procs['recorder'].communicate(timeout=120)   # it closes after tick 3000
+        assert procs['recorder'].returncode == 0, log
+    finally:
+        stop_processes(procs.values())
+    stamps = loop_stamps(bag)
+    for topic in TICK_TOPICS:
+        assert len(stamps[topic]) == 3001, topic
+        assert_every_tick_once(stamps[topic], 1_000_000, topic)
+    with BagReader(bag) as reader:
+        repeated = json.loads(reader.custom_data['servo_sim.repeated_ticks'])
+    replayed = repeated.pop('/controller_command')
+    assert 0 < replayed <= 1000
+    # killed before tick 1000, the history starts at tick 0: the lead compensator (one
+    # input) takes it as a new run and replays it too, to the same values
+    assert repeated in ({}, {'/lead_command': replayed})
+    assert 'a restarted publisher replays its history' in log
+    _assert_equals_engine(bag)
 
 
 def _foreign_plant(env: dict[str, str]) -> subprocess.Popen:
@@ -510,6 +660,72 @@ def test_realtime_plant_reports_its_end_at_once(ros_env):
         assert plant.k == 200
     finally:
         release(executor, [plant, listener])
+        rclpy.try_shutdown()
+
+
+def test_realtime_plant_applies_the_safe_state_without_commands(ros_env):
+    """Real time, command_timeout 0.1 s: while a command of 6 V arrives every 10 ms the
+    drive applies it; when the commands stop, the plant applies 0 V (the safe state of a
+    servo drive) within the timeout and two periods, reports it in its diagnostics (WARN,
+    safe_state 1), and leaves it at the first command that comes again."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from sensor_msgs.msg import JointState
+
+    from servo_sim.nodes.plant import PlantNode, SAFE_STATE
+    from servo_sim.nodes.runtime import LATEST_QOS, LOOP_QOS, make_executor, release, Spinner
+
+    rclpy.init(args=['--ros-args', '-p', 'mode:=realtime', '-p', 'command_timeout:=0.1',
+                     '-p', 'autostart:=false'])
+    plant = PlantNode()
+    driver = rclpy.create_node('test_driver')
+    statuses: list[Any] = []
+    driver.create_subscription(DiagnosticArray, 'diagnostics',
+                               lambda msg: statuses.append(msg.status[0]), LATEST_QOS)
+    command_pub = driver.create_publisher(JointState, 'drive_command', LOOP_QOS)
+    sending = [True]
+    sent_at: list[float] = []
+
+    def send() -> None:
+        if sending[0]:
+            command_pub.publish(JointState(name=['joint1'], effort=[6.0]))
+            sent_at.append(time.monotonic())
+    driver.create_timer(0.01, send)
+    executor = make_executor()
+    executor.add_node(plant)
+    executor.add_node(driver)
+    spinner = Spinner(executor, driver, 0.01)
+
+    def spin_until(condition: Any, what: str, timeout: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not condition():
+            assert time.monotonic() < deadline, f'timed out waiting for {what}'
+            spinner.spin()
+    try:
+        spin_until(lambda: plant.diag_pub.get_subscription_count() > 0
+                   and plant.command_sub.get_publisher_count() > 0, 'discovery')
+        spin_until(lambda: plant.latest_command == 6.0, 'the first command')
+        plant.start()
+        spin_until(lambda: plant.k > 300, '300 ticks')
+        assert plant.plant.u_a == 6.0 and not plant.safe_state
+        sending[0] = False
+        spin_until(lambda: plant.safe_state, 'the safe state')
+        entered = time.monotonic()
+        assert 0.1 <= entered - sent_at[-1] < 0.1 + 0.5
+        spin_until(lambda: plant.plant.u_a == 0.0, '0 V applied', timeout=1.0)
+        spin_until(lambda: statuses and statuses[-1].message == SAFE_STATE, 'diagnostics')
+        warn = statuses[-1]
+        assert warn.level == DiagnosticStatus.WARN
+        assert {v.key: v.value for v in warn.values}['safe_state'] == '1'
+        sending[0] = True
+        spin_until(lambda: not plant.safe_state, 'commands to be taken again')
+        spin_until(lambda: plant.plant.u_a == 6.0, '6 V applied again', timeout=1.0)
+        spin_until(lambda: statuses[-1].message == 'running', 'running diagnostics')
+        back = {v.key: v.value for v in statuses[-1].values}
+        assert statuses[-1].level == DiagnosticStatus.OK
+        assert (back['safe_state'], back['safe_state_entries']) == ('0', '1')
+    finally:
+        release(executor, [plant, driver])
         rclpy.try_shutdown()
 
 

@@ -45,6 +45,20 @@ def test_two_inputs_make_a_tick_once_both_arrived_and_only_once():
     assert inputs._by_stamp == {}                        # nothing left waiting
 
 
+def test_a_history_replayed_on_one_input_is_not_a_new_run():
+    """An upstream node restarted early in a run replays its outputs from tick 0 on input
+    ``a``: not a new run (``b`` has not brought tick 0 again); the tick in flight (3, whose
+    ``b`` arrived before the restart) completes with its first ``b`` and the new ``a``."""
+    inputs = TickInputs(['a', 'b'], lockstep=True, trigger='a')
+    before = [('a', 0), ('b', 0), ('a', 1), ('b', 1), ('a', 2), ('b', 2), ('b', 3)]
+    replay = [('a', 0), ('a', 1), ('a', 2), ('a', 3)]
+    assert _feed(inputs, before + replay) == [(0, False), (1, False), (2, False), (3, False)]
+    # the replay's tick 0 is forgotten once a tick completed: a later real new run needs
+    # tick 0 again on every input
+    assert _feed(inputs, [('b', 0), ('a', 4), ('b', 4)]) == [(4, False)]
+    assert _feed(inputs, [('a', 0), ('b', 0)]) == [(0, True)]
+
+
 def test_a_completed_tick_drops_older_incomplete_ticks_and_keeps_newer_ones():
     inputs = TickInputs(['a', 'b'], lockstep=True, trigger='a')
     messages = [('a', 1),                                # tick 1: its b never comes

@@ -555,10 +555,11 @@ def test_queued_loop_messages_reach_the_file_in_time_and_before_events(ros_env, 
     ((0, 1, 1, 1, 2, 3), 5),
 ])
 def test_stop_after_counts_ticks_not_messages(ros_env, tmp_path, ticks, closes_at):
-    """``stop_after_ticks``: a repeated or older stamp (a second graph's copy) is recorded
-    but does not count, so the bag closes at the N-th distinct tick, not the N-th message,
-    and holds nothing after it (callbacks called directly; no DDS publisher, so only this
-    topic counts)."""
+    """``stop_after_ticks``: a repeated or older stamp (a second graph's copy, a restarted
+    publisher's history) is not recorded and does not count, so the bag closes at the N-th
+    distinct tick, not the N-th message, and holds nothing after it; the dropped copies are
+    counted in the bag's custom_data (callbacks called directly; no DDS publisher, so only
+    this topic counts)."""
     from servo_sim.core.cdr import encode_joint_state
 
     out = tmp_path / 'bag'
@@ -572,7 +573,10 @@ def test_stop_after_counts_ticks_not_messages(ros_env, tmp_path, ticks, closes_a
     assert closed_after == [closes_at]                        # at the third distinct tick
     with BagReader(out) as reader:
         got = [m.log_time_ns // TS_NS for m in reader.messages() if m.topic == '/joint_states']
-    assert got == sorted(ticks[:closes_at])                   # the copies are in the bag
+        repeated = json.loads(reader.custom_data.get('servo_sim.repeated_ticks', '{}'))
+    assert got == [0, 1, 2]                                   # each tick once, the first
+    copies = closes_at - 3
+    assert repeated == ({'/joint_states': copies} if copies else {})
 
 
 def _spin_until(executor: Any, node: Any, condition: Callable[[], bool], what: str,
