@@ -30,6 +30,7 @@ itself (a node started with the same file).
 
 from __future__ import annotations
 
+import array
 import json
 import math
 import re
@@ -157,11 +158,11 @@ def ros_type(value: ParamValue) -> str:
     """ROS parameter type of ``value`` in words: ``double``, ``integer array``, ``no value``."""
     if value is None:
         return 'no value'
-    if isinstance(value, list):
-        return f'{ros_type(value[0])} array' if value else 'no value'
+    if isinstance(value, (list, tuple, array.array)):
+        return f'{ros_type(value[0])} array' if len(value) else 'no value'
     if isinstance(value, bool):
         return 'bool'
-    return {int: 'integer', float: 'double', str: 'string'}[type(value)]
+    return {int: 'integer', float: 'double', str: 'string'}.get(type(value), 'unknown type')
 
 
 # -- reading -----------------------------------------------------------------------------
@@ -397,10 +398,11 @@ def parse_value(text: str) -> ParamValue:
 
 
 def format_value(value: ParamValue) -> str:
-    """YAML text that rcl reads back as exactly ``value`` (same type and value)."""
+    """YAML text that rcl reads back as exactly ``value`` (same type and value); an array
+    may also come as a tuple or an ``array.array`` (rclpy's double and integer arrays)."""
     if value is None:
         return '[]'
-    if isinstance(value, list):
+    if isinstance(value, (list, tuple, array.array)):
         return '[' + ', '.join(format_value(v) for v in value) + ']'
     if isinstance(value, bool):
         return 'true' if value else 'false'

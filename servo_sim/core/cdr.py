@@ -21,14 +21,14 @@ from __future__ import annotations
 from math import isfinite as _isfinite
 from struct import error as StructError
 from struct import Struct
-from typing import Callable, Dict, NamedTuple, Sequence, Tuple
+from typing import Callable, Dict, NamedTuple, Optional, Sequence, Tuple
 
 from servo_sim.errors import CdrError, MessageError
 
 __all__ = [
-    'CdrError', 'ENCAPSULATION_HEADER', 'JointStateData', 'NOT_FINITE', 'decode_clock',
-    'decode_joint_state', 'encode_clock', 'encode_joint_state', 'joint_state_decoder',
-    'joint_state_encoder',
+    'CdrError', 'ENCAPSULATION_HEADER', 'JointStateData', 'NOT_FINITE', 'check_joints',
+    'decode_clock', 'decode_joint_state', 'encode_clock', 'encode_joint_state',
+    'joint_state_decoder', 'joint_state_encoder',
 ]
 
 ENCAPSULATION_HEADER = b'\x00\x01\x00\x00'
@@ -331,16 +331,34 @@ def _layout_of(data: bytes, msg: JointStateData) -> tuple | None:
     return None
 
 
-def joint_state_decoder(*, finite: bool = False) -> Callable[[bytes], JointStateData]:
+def check_joints(msg: JointStateData, names: Tuple[str, ...]) -> None:
+    """MessageError unless ``msg`` is about exactly the joints ``names`` and each of its
+    position, velocity and effort arrays is empty or holds one value per joint."""
+    if msg.names != names:
+        raise MessageError(f'joint names {list(msg.names)} are not {list(names)} (this '
+                           f"node's joint_name)")
+    n = len(names)
+    for field, values in (('position', msg.position), ('velocity', msg.velocity),
+                          ('effort', msg.effort)):
+        if len(values) not in (0, n):
+            raise MessageError(f'{field} has {len(values)} values for {n} joint(s)')
+
+
+def joint_state_decoder(*, finite: bool = False, names: Optional[Tuple[str, ...]] = None
+                        ) -> Callable[[bytes], JointStateData]:
     """``decode(data)`` for one stream of messages (a subscription): :func:`decode_joint_state`
     with the layout of the last message kept at hand, so that a stream of one layout (a loop
     topic) is decoded by one length check, one prefix compare and one ``unpack_from``.
 
     The same result and errors as :func:`decode_joint_state`; with ``finite``, a message
-    whose position, velocity or effort holds nan or inf raises MessageError(NOT_FINITE).
+    whose position, velocity or effort holds nan or inf raises MessageError(NOT_FINITE);
+    with ``names``, one about other joints or with arrays of other lengths raises
+    MessageError (:func:`check_joints`; checked once per layout: the cached layout of an
+    accepted message implies both).
     """
     last: list = [None]  # (size, prefix, prefix end, unpack_from, frame_id, names, i, j, counts)
     header, new, isfinite = ENCAPSULATION_HEADER, _tuple_new, _isfinite
+    joints = names
 
     def decode(data: bytes) -> JointStateData:
         """Deserialize CDR bytes of a ``sensor_msgs/msg/JointState`` (times in ns)."""
@@ -356,6 +374,8 @@ def joint_state_decoder(*, finite: bool = False) -> Callable[[bytes], JointState
                     return new(JointStateData, (v[0] * _NS_PER_S + v[1], frame_id, names,
                                                 v[2:i], v[i + 1:j], v[j + 1:]))
         msg = decode_joint_state(data)
+        if joints is not None:
+            check_joints(msg, joints)
         layout = _layout_of(data if data.__class__ is bytes else bytes(data), msg)
         if layout is not None:
             prefix, st, frame_id, names, n_pos, n_vel, n_eff = layout

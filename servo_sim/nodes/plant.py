@@ -33,7 +33,7 @@ from servo_sim.core.cdr import (decode_joint_state, encode_clock, joint_state_de
                                 joint_state_encoder)
 from servo_sim.core.plant import Plant
 from servo_sim.errors import MessageError
-from servo_sim.nodes.runtime import (LATEST_QOS, LOOP_QOS, main_for, raw_publish,
+from servo_sim.nodes.runtime import (DropCounts, LATEST_QOS, LOOP_QOS, main_for, raw_publish,
                                      SchemaParameters, reject, steady_timer)
 from servo_sim.params import PLANT, seconds_to_ns, tick_ns
 
@@ -64,7 +64,7 @@ class PlantNode(Node):
         self.names = (values['joint_name'],)
         self._state = joint_state_encoder(names=self.names, position=1, velocity=1)
         self._motor = joint_state_encoder(names=self.names, position=1, velocity=1, effort=1)
-        self._decode_command = joint_state_decoder()
+        self._decode_command = joint_state_decoder(names=self.names)
         self.k = 0
         self.started = False
         self._start_requested = False
@@ -109,6 +109,8 @@ class PlantNode(Node):
         self.disturbance_sub = self.create_subscription(
             JointState, 'disturbance', self._on_disturbance, LATEST_QOS, raw=True)
         self.start_srv = self.create_service(Trigger, '~/start', self._on_start)
+        self.dropped = DropCounts(self, 'servo loop', publish=False)  # in our diagnostics
+        self._dropped_reported = 0
         self.timer = steady_timer(self, _HOUSEKEEPING_S, self._housekeeping)
         self.add_post_set_parameters_callback(self._after_set)
         how = ('once drive_command has a publisher and joint_states a subscriber, or on '
@@ -224,7 +226,14 @@ class PlantNode(Node):
             self.latest_command = volts
             self._command_at = time.monotonic_ns()
             return
-        if not self.started or self.done or self.held or stamp != self.k * self.ts_ns:
+        if stamp != self.k * self.ts_ns:
+            if self.started:   # counted, not logged: a restarted node replays its history
+                if stamp < self.k * self.ts_ns:
+                    self.dropped.add('drive_command (old tick)', f'tick {stamp} ns again')
+                else:
+                    self.dropped.add('drive_command', f'stamp {stamp} ns is not tick {self.k}')
+            return
+        if not self.started or self.done or self.held:
             return
         if self.stalled:
             self.stalled = False
@@ -302,7 +311,8 @@ class PlantNode(Node):
                 f'{self.k * self.ts_ns * 1e-9:.6f} s for '
                 f'{now - self._last_progress:.1f} s (drive_command has {publishers} '
                 f'publisher(s))')
-        if now - self._last_diag >= 1.0 or self._safe_changed:
+        if (now - self._last_diag >= 1.0 or self._safe_changed
+                or (self.dropped.total and not self._dropped_reported)):
             self._safe_changed = False
             self._publish_diagnostics()
 
@@ -384,7 +394,9 @@ class PlantNode(Node):
                      else FINISHED if self.done else SAFE_STATE if self.safe_state
                      else 'running' if self.started else 'waiting to start'))
         status.values = [KeyValue(key='mode', value=self.params.values['mode'])] + [
-            KeyValue(key=key, value=f'{value:g}') for key, value in stats.items()]
+            KeyValue(key=key, value=f'{value:g}') for key, value in stats.items()] + \
+            self.dropped.values()
+        self._dropped_reported = self.dropped.total
         msg = DiagnosticArray(status=[status])
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.k * self.ts_ns, 10 ** 9)
         self.diag_pub.publish(msg)

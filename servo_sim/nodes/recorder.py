@@ -34,8 +34,8 @@ from servo_sim.bag.qos import QosProfile
 from servo_sim.bag.writer import BagWriter
 from servo_sim import paramfile
 from servo_sim.errors import BagError, ServoSimError
-from servo_sim.nodes.runtime import (LATEST_QOS, main_for, RECORD_QOS, reject,
-                                     SchemaParameters, steady_timer)
+from servo_sim.nodes.runtime import (DropCounts, LATEST_QOS, LOOP_DEPTH, main_for, RECORD_QOS,
+                                     reject, SchemaParameters, steady_timer)
 from servo_sim.nodes.plant import FINISHED
 from servo_sim.params import config_from_file, model_mismatches, RECORDER
 
@@ -137,6 +137,8 @@ class RecorderNode(Node):
         self._loop_counts: dict[int, int] = {}  # distinct ticks per loop channel
         self._newest: dict[int, int] = {}  # newest counted stamp [ns] per loop channel
         self.repeated: dict[int, int] = {}  # loop messages dropped per channel: a tick again
+        self._steps: dict[int, int] = {}  # the tick [ns] of each loop channel, once seen
+        self.dropped = DropCounts(self, 'recording')
         self._subs_by_channel: dict[int, Any] = {}
         self._need_publisher: set[int] = set()
         for topic, msg_type, type_name in LOOP_TOPICS:
@@ -234,7 +236,7 @@ class RecorderNode(Node):
             return
         batch = []
         keep = batch.append
-        unpack, newest, counts = _stamp_from, self._newest, self._loop_counts
+        unpack, newest, counts, steps = _stamp_from, self._newest, self._loop_counts, self._steps
         last = self.last_stamp
         for channel, data in queue:
             try:
@@ -246,11 +248,20 @@ class RecorderNode(Node):
             if stamp < 0:
                 self._reject(channel, BagError(f'negative log time {stamp} ns'))
                 continue
-            if stamp <= newest[channel]:
+            before = newest[channel]
+            if stamp <= before:
                 # a tick again (a restarted publisher's transient-local history, a second
                 # graph): the bag keeps one message per tick and topic, the first
                 self._repeated_tick(channel, stamp)
                 continue
+            step = steps.get(channel)
+            if step is not None and stamp - before > LOOP_DEPTH * step:
+                self._reject(channel, BagError(
+                    f'stamp {stamp * 1e-9:.6f} s is more than {LOOP_DEPTH} ticks after the '
+                    f'newest ({before * 1e-9:.6f} s): not a tick of this run'))
+                continue
+            if step is None and before >= 0:
+                steps[channel] = stamp - before   # the tick, from the first two ticks
             keep((channel, data, stamp, stamp))
             if stamp > last:
                 last = stamp

@@ -46,6 +46,7 @@ from __future__ import annotations
 import argparse
 import copy
 import importlib
+import importlib.util
 import math
 import sys
 import threading
@@ -151,19 +152,45 @@ def publish_name(recorded: str, remaps: Mapping[str, str]) -> str:
 
 
 def message_class(msgtype: str) -> type:
-    """The Python message class of ``pkg/msg/Type`` (ReplayError if it is not installed)."""
+    """The Python message class of ``pkg/msg/Type`` (ReplayError if it is not installed).
+
+    The type name comes from the bag, so nothing is imported unless it is a message that
+    rosidl generated: the package's ``msg/__init__.py`` (found without importing anything)
+    must import ``Type`` as rosidl writes it; a bag cannot make replay run other code.
+    """
     parts = msgtype.split('/')
     if len(parts) == 2:
         parts = [parts[0], 'msg', parts[1]]
-    if len(parts) != 3 or not all(p.isidentifier() for p in parts):
+    if len(parts) != 3 or parts[1] != 'msg' or not all(p.isidentifier() for p in parts):
         raise ReplayError(f'message type {msgtype!r} is not pkg/msg/Type')
-    module_name = f'{parts[0]}.{parts[1]}'
+    package, _, name = parts
+    module_name = f'{package}.msg'
+    if not _rosidl_message(package, name):
+        raise ReplayError(f'message type {msgtype} is not installed (no rosidl-generated '
+                          f'{module_name}.{name})')
     try:
         module = importlib.import_module(module_name)
-        return getattr(module, parts[2])
+        return getattr(module, name)
     except (ImportError, AttributeError) as err:
         raise ReplayError(f'message type {msgtype} is not installed '
-                          f'(cannot import {module_name}.{parts[2]})') from err
+                          f'(cannot import {module_name}.{name})') from err
+
+
+def _rosidl_message(package: str, name: str) -> bool:
+    """True if ``package`` (a top-level package, located without being imported) has the
+    ``msg/__init__.py`` of a rosidl interface package that exports message ``name``."""
+    try:
+        spec = importlib.util.find_spec(package)
+    except (ImportError, ValueError):
+        return False
+    for location in (spec.submodule_search_locations or []) if spec else []:
+        try:
+            text = (Path(location) / 'msg' / '__init__.py').read_text(encoding='utf-8')
+        except (OSError, UnicodeDecodeError):
+            continue
+        if f'from {package}.msg._' in text and f' import {name}  # noqa: F401' in text:
+            return True
+    return False
 
 
 def offered_qos(serialized: str) -> QosProfile | None:

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 from rclpy.clock import Clock, ClockType
@@ -207,9 +208,63 @@ def _first_line(err: Exception, spec: Param, node: str) -> str:
 
 
 def reject(node: Node, topic: str, err: Exception) -> None:
-    """Log (throttled) and drop a message a node cannot use; the node keeps running."""
+    """Log (throttled) and drop a message a node cannot use; the node keeps running.  A
+    node with a ``dropped`` :class:`DropCounts` counts it there (its diagnostics)."""
     why = 'a value it needs is missing' if isinstance(err, IndexError) else str(err)
     node.get_logger().error(f'ignored a message on {topic}: {why}', throttle_duration_sec=1.0)
+    counts = getattr(node, 'dropped', None)
+    if isinstance(counts, DropCounts):
+        counts.add(topic, why)
+
+
+class DropCounts:
+    """Messages a node dropped, per topic, reported on ``diagnostics``
+    (``diagnostic_msgs/DiagnosticArray``, status ``<node>: <what>``, WARN, one value per
+    topic and the last reason) at the first drop and then at most once a second while the
+    counts grow.  A node that publishes its own diagnostics (the plant) passes
+    ``publish=False`` and reports :meth:`values` in them."""
+
+    def __init__(self, node: Node, what: str, *, publish: bool = True) -> None:
+        self.node = node
+        self.what = what
+        self.counts: dict[str, int] = {}
+        self.last = ''
+        self._reported = 0
+        self._pub = node.create_publisher(DiagnosticArray, 'diagnostics', LATEST_QOS) \
+            if publish else None
+        self._timer = steady_timer(node, 1.0, self.report) if publish else None
+
+    @property
+    def total(self) -> int:
+        """Messages dropped so far."""
+        return sum(self.counts.values())
+
+    def add(self, topic: str, why: str) -> None:
+        """Count one dropped message on ``topic`` and why; report the first at once."""
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+        self.last = f'{topic}: {why}'
+        if self._reported == 0:
+            self.report()
+
+    def values(self) -> list[KeyValue]:
+        """``dropped <topic>`` counts and ``last dropped`` (empty before the first drop)."""
+        if not self.counts:
+            return []
+        return [KeyValue(key=f'dropped {topic}', value=str(n))
+                for topic, n in sorted(self.counts.items())] + [
+            KeyValue(key='last dropped', value=self.last)]
+
+    def report(self) -> None:
+        """Publish the counts if they grew since the last report."""
+        total = self.total
+        if self._pub is None or total == self._reported:
+            return
+        self._reported = total
+        status = DiagnosticStatus(level=DiagnosticStatus.WARN,
+                                  name=f'{self.node.get_name()}: {self.what}',
+                                  message=f'dropped {total} message(s)',
+                                  values=self.values())
+        self._pub.publish(DiagnosticArray(status=[status]))
 
 
 def raw_publish(publisher: Any) -> Callable[[bytes], None]:

@@ -252,6 +252,35 @@ def test_stream_decoder_refuses_nan_and_inf_when_asked(values):
         _same(lenient(bad), (2, '', ('j',), position, velocity, effort))
 
 
+def _serialized(names: list, position: list, velocity: list = (), effort: list = ()) -> bytes:
+    msg = JointState(name=list(names), position=list(position), velocity=list(velocity),
+                     effort=list(effort))
+    return serialize_message(msg)   # rclpy's bytes: what a foreign publisher sends
+
+
+@pytest.mark.parametrize('names, position, velocity, effort, why', [
+    (['joint2'], [0.1], [], [], "joint names ['joint2'] are not ['joint1']"),
+    ([], [], [], [], "joint names [] are not ['joint1']"),
+    (['joint1', 'joint2'], [0.1, 0.2], [], [], 'are not'),
+    (['joint1'], [0.1, 0.2], [], [], 'position has 2 values for 1 joint(s)'),
+    (['joint1'], [0.1], [1.0, 2.0], [], 'velocity has 2 values for 1 joint(s)'),
+    (['joint1'], [], [], [1.0, 2.0, 3.0], 'effort has 3 values for 1 joint(s)'),
+])
+def test_stream_decoder_refuses_other_joints_and_mismatched_arrays(
+        names, position, velocity, effort, why):
+    """With ``names``: a message about other joints, or with an array that is neither empty
+    nor one value per joint, is refused, before and after good messages (whose layout the
+    decoder caches) alike; the good ones still decode."""
+    decode = joint_state_decoder(finite=True, names=('joint1',))
+    good = _serialized(['joint1'], [0.5], [1.5])
+    bad = _serialized(names, position, velocity, effort)
+    for _ in range(2):
+        with pytest.raises(MessageError, match=re.escape(why)):
+            decode(bad)
+        assert decode(good) == decode_joint_state(good)
+    assert decode(_serialized(['joint1'], [], [], [2.0])).effort == (2.0,)  # empty arrays
+
+
 def test_stream_decoder_passes_finite_values_whose_sum_overflows():
     big = 1.7976931348623157e308
     data = encode_joint_state(stamp_ns=1, names=('j',), position=(big,), velocity=(big,))

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 import signal
 import subprocess
 import time
 import uuid
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -432,28 +435,25 @@ def test_a_directory_that_becomes_unwritable_keeps_the_recording(start_runner, t
         assert_every_tick_once(stamps[topic], 1_000_000, topic)
 
 
-def test_a_restarted_controller_resumes_the_loop(ros_env, tmp_path):
-    """A graph started by hand (lockstep): p_controller SIGKILLed mid-run and started again.
-    The plant waits at the tick in flight; the new controller gets the last 1000 ticks of
-    its inputs from the transient-local history and answers the one the plant waits for;
-    the loop resumes with every tick once on every topic and theta_s equal to an
-    uninterrupted engine run (the P controller has no state).  The replayed commands for
-    ticks already done are dropped downstream and by the recorder, which counts them."""
-    import os
-
+@contextmanager
+def _graph_by_hand(env: dict[str, str], bag: Path, duration: float
+                   ) -> Iterator[tuple[dict[str, subprocess.Popen], Callable[[str], None]]]:
+    """The linear preset's seven nodes started one by one as a user does (no runner; the
+    plant starts by itself), recording into ``bag``; yields the processes and
+    ``start(name)``, which starts a node (again).  Waits until the loop runs (the bag has
+    grown); every process is stopped at the end."""
     from servo_sim.cli.experiment import run_config, write_run_file
     from servo_sim.presets import load
     _, config = load('linear')
-    bag = tmp_path / 'restarted'
     bag.mkdir()
-    run = run_config(config, name='linear', out=bag, duration=3.0)
+    run = run_config(config, name='linear', out=bag, duration=duration)
     run['plant']['autostart'] = True
     params = write_run_file(run, name='linear')
     procs: dict[str, subprocess.Popen] = {}
 
     def start(name: str) -> None:
         procs[name] = subprocess.Popen([exe(name), '--ros-args', '--params-file', str(params)],
-                                       env=ros_env, stdout=subprocess.DEVNULL,
+                                       env=env, stdout=subprocess.DEVNULL,
                                        stderr=subprocess.PIPE, text=True)
     try:
         for name in run_nodes():
@@ -463,13 +463,26 @@ def test_a_restarted_controller_resumes_the_loop(ros_env, tmp_path):
         while not (mcap.exists() and mcap.stat().st_size > 100_000):
             assert time.monotonic() < deadline, 'the loop never started'
             time.sleep(0.05)  # polling an observable condition, not synchronising by sleep
+        yield procs, start
+    finally:
+        stop_processes(procs.values())
+
+
+def test_a_restarted_controller_resumes_the_loop(ros_env, tmp_path):
+    """A graph started by hand (lockstep): p_controller SIGKILLed mid-run and started again.
+    The plant waits at the tick in flight; the new controller gets the last 1000 ticks of
+    its inputs from the transient-local history and answers the one the plant waits for;
+    the loop resumes with every tick once on every topic and theta_s equal to an
+    uninterrupted engine run (the P controller has no state).  The replayed commands for
+    ticks already done are dropped downstream and by the recorder, which counts them."""
+    import os
+    bag = tmp_path / 'restarted'
+    with _graph_by_hand(ros_env, bag, 3.0) as (procs, start):
         os.kill(procs['p_controller'].pid, signal.SIGKILL)
         procs['p_controller'].communicate(timeout=10)
         start('p_controller')
         _, log = procs['recorder'].communicate(timeout=120)   # it closes after tick 3000
         assert procs['recorder'].returncode == 0, log
-    finally:
-        stop_processes(procs.values())
     stamps = loop_stamps(bag)
     for topic in TICK_TOPICS:
         assert len(stamps[topic]) == 3001, topic
@@ -479,10 +492,115 @@ def test_a_restarted_controller_resumes_the_loop(ros_env, tmp_path):
     replayed = repeated.pop('/controller_command')
     assert 0 < replayed <= 1000
     # killed before tick 1000, the history starts at tick 0: the lead compensator (one
-    # input) takes it as a new run and replays it too, to the same values
-    assert repeated in ({}, {'/lead_command': replayed})
+    # input) takes it as a new run and replays it too, to the same values; the command the
+    # controller published as it was killed may have reached the lead and not the recorder
+    # or the other way round (one tick more or less)
+    assert repeated == {} or set(repeated) == {'/lead_command'} and \
+        abs(repeated['/lead_command'] - replayed) <= 1, (replayed, repeated)
     assert 'a restarted publisher replays its history' in log
     _assert_equals_engine(bag)
+
+
+#: what test_bad_messages_in_a_running_graph publishes on every loop topic: (kind, the
+#: message or None for a message of another type, why its node drops it)
+_FAR = 10 ** 15   # ns: 11.6 days after the start
+
+
+def _bad_messages() -> list[tuple[str, Any]]:
+    from sensor_msgs.msg import JointState
+
+    def state(stamp_ns: int = 1_000_000, **fields: Any) -> Any:
+        msg = JointState(name=fields.pop('name', ['joint1']), **fields)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10 ** 9)
+        return msg
+    return [('nan', state(position=[math.nan], velocity=[0.0], effort=[math.nan])),
+            ('inf', state(position=[math.inf], velocity=[-math.inf], effort=[math.inf])),
+            ('empty arrays', state(position=[], velocity=[], effort=[])),
+            ('mismatched arrays', state(position=[0.1, 0.2], velocity=[1.0], effort=[])),
+            ('wrong joint name', state(name=['joint7'], position=[0.1], velocity=[0.0],
+                                       effort=[1.0])),
+            ('stamp from the past', state(position=[0.1], velocity=[0.0], effort=[1.0])),
+            ('stamp from the far future', state(_FAR, position=[0.1], velocity=[0.0],
+                                                effort=[1.0]))]
+
+
+def test_bad_messages_in_a_running_graph_are_dropped_and_counted(ros_env, tmp_path):
+    """Into a running graph (started by hand), a test node publishes on every loop input
+    topic one message of each bad kind (nan, inf, empty and mismatched arrays, another
+    joint's name, a stamp from the past and one from the far future) and a message of
+    another type.  The loop goes on undisturbed: every tick once on every topic and
+    theta_s equal to the engine's run; each node counts what it dropped in its diagnostics
+    (recorded in the bag)."""
+    import rclpy
+    from rclpy.serialization import deserialize_message
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    from servo_sim.nodes.runtime import LOOP_QOS, make_executor, release, Spinner
+    inputs = {'joint_states': ('encoder', 'step_reference'),
+              'measured_joint_states': ('p_controller', 'friction_compensator'),
+              'reference': ('p_controller',), 'controller_command': ('lead_compensator',),
+              'lead_command': ('friction_compensator',), 'drive_command': ('plant',)}
+    bag = tmp_path / 'bad'
+    sent = 0
+    with _graph_by_hand(ros_env, bag, 4.0) as (procs, _):
+        rclpy.init()
+        other = rclpy.Context()   # a participant of its own: DDS allows one type per topic
+        rclpy.init(context=other)
+        node = rclpy.create_node('test_bad_publisher')
+        typed = rclpy.create_node('test_other_type', context=other)
+        executor = make_executor()
+        executor.add_node(node)
+        spinner = Spinner(executor, node, 0.05)
+        try:
+            pubs = {t: node.create_publisher(JointState, t, LOOP_QOS) for t in inputs}
+            others = {t: typed.create_publisher(String, t, LOOP_QOS) for t in inputs}
+            deadline = time.monotonic() + 30
+            while any(p.get_subscription_count() < len(inputs[t]) for t, p in pubs.items()):
+                assert time.monotonic() < deadline, 'the graph never matched'
+                spinner.spin()
+            for topic, pub in pubs.items():
+                for _, msg in _bad_messages():
+                    pub.publish(msg)
+                    sent += 1
+                others[topic].publish(String(data='not a joint state'))
+            _, log = procs['recorder'].communicate(timeout=120)
+        finally:
+            release(executor, [node])
+            typed.destroy_node()
+            rclpy.try_shutdown(context=other)
+            rclpy.try_shutdown()
+        assert procs['recorder'].returncode == 0, log
+    stamps = loop_stamps(bag)
+    for topic in TICK_TOPICS:
+        assert len(stamps[topic]) == 4001, topic
+        assert_every_tick_once(stamps[topic], 1_000_000, topic)
+    _assert_equals_engine(bag)
+    dropped: dict[str, dict[str, int]] = {}
+    with BagReader(bag) as reader:
+        for message in reader.messages():
+            if message.topic != '/diagnostics':
+                continue
+            for status in deserialize_message(message.data, DiagnosticArray).status:
+                counts = {v.key.removeprefix('dropped '): int(v.value) for v in status.values
+                          if v.key.startswith('dropped ')}
+                if counts:
+                    dropped[status.name.split(':')[0]] = counts
+    # each node dropped every bad message of each of its inputs: nan, inf, mismatched
+    # arrays, the other joint and the far-future stamp for what they are, the empty arrays
+    # and the past stamp as old ticks (stamped tick 1); the other type never reached it.
+    # The plant reads a command's effort before its stamp (so the empty arrays count as
+    # content) and takes only the command of the tick it waits for.
+    for topic, nodes in inputs.items():
+        for name in nodes:
+            got = dropped.get(name, {})
+            if name == 'plant':
+                assert got == {topic: 6, f'{topic} (old tick)': 1}, (name, got)
+                continue
+            assert got.get(topic, 0) == 5, (name, topic, got)
+            assert got.get(f'{topic} (old tick)', 0) == 2, (name, topic, got)
+    assert sent == 6 * 7
 
 
 def _foreign_plant(env: dict[str, str]) -> subprocess.Popen:
@@ -781,20 +899,43 @@ def test_a_released_graph_leaves_no_publisher_behind(ros_env):
         rclpy.try_shutdown(context=probe_context)
 
 
-def test_two_namespaced_graphs_side_by_side(ros_env, tmp_path):
+@pytest.mark.parametrize('apart, presets, duration', [
+    ('namespaces', ('friction', 'saturation'), '1.0'),
+    ('domains', ('friction', 'saturation', 'backlash'), '3.0'),
+])
+def test_graphs_at_once_neither_lose_nor_mix(apart, presets, duration, ros_env, tmp_path):
+    """Graphs of different presets run at the same time, under namespaces of one ROS
+    domain or in domains of their own: each bag holds only its own graph's topics, every
+    tick once (mcap library, rosbags), and equals its engine run.  (Three namespaced
+    graphs of 3000 ticks in one domain stall now and then near the end: docs/reliability.md,
+    Known problem.)"""
+    base = int(ros_env['ROS_DOMAIN_ID'])
     runs = {}
-    for ns, preset in (('/joint_a', 'friction'), ('/joint_b', 'saturation')):
+    ticks = round(float(duration) * 1000)
+    for k, preset in enumerate(presets):
         out = tmp_path / preset
-        runs[ns] = (out, subprocess.Popen(
-            [exe('experiment'), preset, '--out', str(out), '--duration', '1.0',
-             '--namespace', ns], env=ros_env, stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE, text=True))
-    for ns, (out, proc) in runs.items():
-        _, stderr = proc.communicate(timeout=180)
-        assert proc.returncode == 0, stderr
-        with BagReader(out) as reader:
-            assert all(name.startswith(ns) or name == '/parameter_events'
-                       for name in reader.topics)
+        env, args = dict(ros_env), []
+        if apart == 'namespaces':
+            args = ['--namespace', f'/joint{k + 1}']
+        else:
+            env['ROS_DOMAIN_ID'] = str((base + k) % 102)
+        runs[preset] = (out, args, subprocess.Popen(
+            [exe('experiment'), preset, '--out', str(out), '--duration', duration, *args],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+    for preset, (out, args, proc) in runs.items():
+        _, stderr = proc.communicate(timeout=300)
+        assert proc.returncode == 0, (preset, stderr)
+        prefix = args[1] if args else ''
+        stamps = loop_stamps(out)
+        assert all(topic.startswith(prefix + '/') or topic == '/parameter_events'
+                   for topic in stamps), (preset, sorted(stamps))
+        for topic in TICK_TOPICS:
+            if prefix and topic == '/clock':
+                topic = f'{prefix}/clock'   # one /clock per namespaced graph
+            else:
+                topic = prefix + topic
+            assert len(stamps[topic]) == ticks + 1, (preset, topic)
+            assert_every_tick_once(stamps[topic], 1_000_000, topic)
         _assert_equals_engine(out)
 
 

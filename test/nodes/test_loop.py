@@ -59,6 +59,18 @@ def test_a_history_replayed_on_one_input_is_not_a_new_run():
     assert _feed(inputs, [('a', 0), ('b', 0)]) == [(0, True)]
 
 
+def test_a_stamp_far_past_the_newest_tick_is_refused():
+    """Lockstep with a horizon of 3 ticks: a stamp 4 ticks past the newest tick returned is
+    no tick of this run (taking it would make every later tick look old): MessageError; a
+    node that has returned no tick yet (it joined late) takes any stamp."""
+    from servo_sim.errors import MessageError
+    inputs = TickInputs(['a'], lockstep=True, trigger='a', horizon_ns=3)
+    assert _feed(inputs, [('a', 5)]) == [(5, False)]                # joined late
+    with pytest.raises(MessageError, match='after the newest tick'):
+        inputs.put('a', 9, 9)
+    assert _feed(inputs, [('a', 8), ('a', 9)]) == [(8, False), (9, False)]
+
+
 def test_a_completed_tick_drops_older_incomplete_ticks_and_keeps_newer_ones():
     inputs = TickInputs(['a', 'b'], lockstep=True, trigger='a')
     messages = [('a', 1),                                # tick 1: its b never comes

@@ -570,6 +570,8 @@ def test_helpers(recorded):
         parse_remaps(['a:='])
     with pytest.raises(ReplayError, match='not installed'):
         message_class('no_such_pkg/msg/Thing')
+    with pytest.raises(ReplayError, match='is not pkg/msg/Type'):
+        message_class('os/path/Thing')                        # only msg modules
     assert message_class('sensor_msgs/JointState').__name__ == 'JointState'
     assert offered_qos('') is None and offered_qos('{not: a list}') is None
     qos = rclpy_qos(QosProfile(reliability='best_effort', durability='volatile', depth=7,
@@ -593,3 +595,18 @@ def test_helpers(recorded):
         ['--ros-args', '-r', 'x:=y', '--', '--ros-args', '-p', 'p:=1'])
     schedule = Schedule(2.0, 1000, 10**9)
     assert schedule.due_ns(10**9) == 1000 and schedule.due_ns(2 * 10**9) == 1000 + 5 * 10**8
+
+
+def test_a_bag_cannot_make_replay_import_other_code(tmp_path, monkeypatch):
+    """A type name from a bag names an installed package that is not a rosidl interface
+    package (it has msg/__init__.py, but not rosidl's): refused in one line, and the package
+    is never imported (its code would write a file)."""
+    marker = tmp_path / 'ran'
+    package = tmp_path / 'site' / 'evil_pkg'
+    (package / 'msg').mkdir(parents=True)
+    (package / '__init__.py').write_text(f'open({str(marker)!r}, "w").close()\n')
+    (package / 'msg' / '__init__.py').write_text('Thing = object\n')
+    monkeypatch.syspath_prepend(str(tmp_path / 'site'))
+    with pytest.raises(ReplayError, match='no rosidl-generated evil_pkg.msg.Thing'):
+        message_class('evil_pkg/msg/Thing')
+    assert not marker.exists()
