@@ -524,6 +524,10 @@ def _bad_messages() -> list[tuple[str, Any]]:
                                                 effort=[1.0]))]
 
 
+@pytest.mark.xfail(strict=False, raises=subprocess.TimeoutExpired,
+                   reason='intermittent: in 2 of about 8 runs under load the loop stalled (the '
+                   'recorder never got its last tick); cause not found yet, see '
+                   'docs/reliability.md, Known problem')
 def test_bad_messages_in_a_running_graph_are_dropped_and_counted(ros_env, tmp_path):
     """Into a running graph (started by hand), a test node publishes on every loop input
     topic one message of each bad kind (nan, inf, empty and mismatched arrays, another
