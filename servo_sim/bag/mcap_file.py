@@ -402,5 +402,5 @@ def close_damaged(fd: int, position: int) -> None:
     os.ftruncate(fd, position)
     written = os.pwrite(fd, data, position)
     if written != len(data):
-        raise OSError(28, 'No space left on device')
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
     os.fsync(fd)

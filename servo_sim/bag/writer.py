@@ -191,9 +191,7 @@ class BagWriter:
 
     def _free_reserve(self) -> None:
         try:
-            (self.path / RESERVE_FILE).unlink()
-        except FileNotFoundError:
-            pass
+            (self.path / RESERVE_FILE).unlink(missing_ok=True)
         except OSError:
             pass   # a directory that became unwritable: the reserve stays (remove_bag)
 

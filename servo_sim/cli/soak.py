@@ -23,9 +23,13 @@ from servo_sim.errors import ServoSimError
 
 #: growth of a process's RSS between 10 % and 95 % of the run that still counts as flat [MiB]
 MAX_GROWTH_MIB = 8.0
-#: the loop topics the recorder writes once per tick
-TICK_TOPICS = ('/clock', '/joint_states', '/motor_state', '/measured_joint_states',
-               '/reference', '/controller_command', '/lead_command', '/drive_command')
+
+
+def tick_topics() -> tuple[str, ...]:
+    """The loop topics the recorder writes once per tick, as a graph without namespace
+    names them (from the recorder's own LOOP_TOPICS)."""
+    from servo_sim.nodes.recorder import LOOP_TOPICS
+    return tuple(t if t.startswith('/') else f'/{t}' for t, _, _ in LOOP_TOPICS)
 
 
 def rss_kib(pid: int) -> int | None:
@@ -99,10 +103,11 @@ def check_bag(bag: Path, ts_ns: int, ticks: int) -> tuple[dict[str, int], dict[s
     """(messages per loop topic, ticks missing or repeated per loop topic) of ``bag``, read
     with the mcap library: ticks 0..``ticks`` once each."""
     from mcap.reader import make_reader
-    stamps: dict[str, list[int]] = {topic: [] for topic in TICK_TOPICS}
+    topics = tick_topics()
+    stamps: dict[str, list[int]] = {topic: [] for topic in topics}
     (mcap,) = bag.glob('*.mcap')
     with open(mcap, 'rb') as fh:
-        for _, channel, message in make_reader(fh).iter_messages(topics=list(TICK_TOPICS),
+        for _, channel, message in make_reader(fh).iter_messages(topics=list(topics),
                                                                  log_time_order=False):
             stamps[channel.topic].append(message.log_time)
     expected = set(range(0, (ticks + 1) * ts_ns, ts_ns))

@@ -48,6 +48,7 @@ import copy
 import importlib
 import importlib.util
 import math
+import re
 import sys
 import threading
 import time
@@ -188,7 +189,7 @@ def _rosidl_message(package: str, name: str) -> bool:
             text = (Path(location) / 'msg' / '__init__.py').read_text(encoding='utf-8')
         except (OSError, UnicodeDecodeError):
             continue
-        if f'from {package}.msg._' in text and f' import {name}  # noqa: F401' in text:
+        if re.search(rf'^from {package}\.msg\._\w+ import {name}\b', text, re.MULTILINE):
             return True
     return False
 

@@ -243,7 +243,7 @@ class DropCounts:
         """Count one dropped message on ``topic`` and why; report the first at once."""
         self.counts[topic] = self.counts.get(topic, 0) + 1
         self.last = f'{topic}: {why}'
-        if self._reported == 0:
+        if self._reported == 0 and self._pub is not None:
             self.report()
 
     def values(self) -> list[KeyValue]:

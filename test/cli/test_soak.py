@@ -9,7 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from servo_sim.cli.soak import check_bag, main, rss_kib, soak, SoakReport, TICK_TOPICS
+from servo_sim.cli.soak import check_bag, main, rss_kib, soak, SoakReport, tick_topics
+
+TICK_TOPICS = tick_topics()
 
 
 @pytest.fixture

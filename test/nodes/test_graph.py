@@ -21,6 +21,7 @@ from servo_sim.bag.reader import BagReader
 from servo_sim.bag.trace import read_trace
 from servo_sim.bag.writer import RESERVE_FILE
 from servo_sim.cli.experiment import stop_processes
+from servo_sim.cli.soak import tick_topics
 from servo_sim.core.engine import Change, simulate
 from servo_sim.params import defaults
 from servo_sim.presets import PRESETS, run_nodes
@@ -319,8 +320,7 @@ def _node_pid(children: list[int], name: str) -> int:
 
 
 #: loop topics the recorder writes once per tick (the others: diagnostics, parameter events)
-TICK_TOPICS = ('/clock', '/joint_states', '/motor_state', '/measured_joint_states',
-               '/reference', '/controller_command', '/lead_command', '/drive_command')
+TICK_TOPICS = tick_topics()
 
 
 @pytest.mark.parametrize('node', run_nodes())
@@ -469,9 +469,8 @@ def _graph_by_hand(env: dict[str, str], bag: Path, duration: float
 
 
 @pytest.mark.xfail(strict=False, raises=subprocess.TimeoutExpired,
-                   reason='intermittent: in 1 of 3 fresh-clone suite runs the graph stalled '
-                   'before its last tick; cause not found yet, see docs/reliability.md, '
-                   'Known problem')
+                   reason='intermittent stall before the last tick under load, cause not '
+                   'found: docs/reliability.md, Known problem')
 def test_a_restarted_controller_resumes_the_loop(ros_env, tmp_path):
     """A graph started by hand (lockstep): p_controller SIGKILLed mid-run and started again.
     The plant waits at the tick in flight; the new controller gets the last 1000 ticks of
@@ -529,9 +528,8 @@ def _bad_messages() -> list[tuple[str, Any]]:
 
 
 @pytest.mark.xfail(strict=False, raises=subprocess.TimeoutExpired,
-                   reason='intermittent: in 2 of about 8 runs under load the loop stalled (the '
-                   'recorder never got its last tick); cause not found yet, see '
-                   'docs/reliability.md, Known problem')
+                   reason='intermittent stall before the last tick under load, cause not '
+                   'found: docs/reliability.md, Known problem')
 def test_bad_messages_in_a_running_graph_are_dropped_and_counted(ros_env, tmp_path):
     """Into a running graph (started by hand), a test node publishes on every loop input
     topic one message of each bad kind (nan, inf, empty and mismatched arrays, another
