@@ -213,11 +213,13 @@ def section_matches(section: str, fqn: str) -> bool:
 
 
 class _Error(Exception):
-    """A file rcl refuses: the message and the 1-based line."""
+    """A file refused: the message, the 1-based line, and whether rcl takes it all the same
+    (``rcl_takes``: the few files without a usable value that rcl does not refuse)."""
 
-    def __init__(self, message: str, line: int) -> None:
+    def __init__(self, message: str, line: int, *, rcl_takes: bool = False) -> None:
         super().__init__(message)
         self.line = line
+        self.rcl_takes = rcl_takes
 
 
 def _check_section_name(name: str, line: int) -> None:
@@ -245,7 +247,9 @@ class _Parser:
 
     def __init__(self, text: str) -> None:
         self.text = text
-        self.events = iter(yaml.parse(text, Loader=yaml.SafeLoader))
+        # libyaml (rcl's parser too) where PyYAML has it: 30x faster than the Python one
+        self.events = iter(yaml.parse(text, Loader=getattr(yaml, 'CSafeLoader',
+                                                           yaml.SafeLoader)))
         self.sections: dict[str, dict[str, FileValue]] = {}
 
     def next(self) -> Any:
@@ -309,7 +313,8 @@ class _Parser:
                     # rcl ends the whole ros__parameters section at an empty mapping (the
                     # keys after it would name nodes): refused here, with the reason
                     raise _Error(f'{name}: an empty mapping is not a parameter value (rcl '
-                                 f'would end the {PARAMS_KEY} section there)', _line(value))
+                                 f'would end the {PARAMS_KEY} section there)', _line(value),
+                                 rcl_takes=True)
             elif isinstance(value, yaml.SequenceStartEvent):
                 section[name] = self.sequence(value)
             else:
@@ -332,7 +337,7 @@ class _Parser:
                 break
             if not isinstance(event, yaml.ScalarEvent):
                 raise _Error('a sequence value holds scalars only (no nested sequences or '
-                             'mappings)', _line(event))
+                             'mappings)', _line(event), rcl_takes=True)
             item = self.scalar(event)
             if kind and item.type_name != kind:
                 raise _Error(f'sequence should be of same type: {item.text} ({item.type_name}) '
@@ -357,7 +362,9 @@ def parse(text: str, *, source: str = '') -> ParamsFile:
     try:
         sections = _Parser(text).run()
     except _Error as err:
-        raise ParameterError(f'{where}:{err.line}: {err}') from err
+        refused = ParameterError(f'{where}:{err.line}: {err}')
+        refused.rcl_takes = err.rcl_takes  # type: ignore[attr-defined]
+        raise refused from err
     except yaml.YAMLError as err:
         mark = getattr(err, 'problem_mark', None)
         line = f':{mark.line + 1}' if mark is not None else ''

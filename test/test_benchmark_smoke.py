@@ -72,11 +72,11 @@ def test_benchmark_quick_prints_every_section(tmp_path: Path) -> None:
         assert _finite(model[key]), (key, model[key])
     graph = data['graph']
     assert graph['hops']['critical_hops'] == 5
-    for mode in ('single_process', 'processes', 'processes_pin', 'processes_unpinned'):
+    for mode in ('single_process', 'processes', 'processes_unpinned'):
         for key in ('graph_ticks_per_s', 'floor_ticks_per_s'):
             assert _finite(graph[mode][key]) and graph[mode][key] > 0, (mode, key)
     # the pinned row pins every process of the graph (on >= 2 CPUs), the others none
-    for mode in ('processes', 'processes_pin'):
+    for mode in ('processes',):
         pinned = sorted(graph[mode]['graph_runs'][0]['pinned'])
         assert pinned == (sorted(run_nodes()) if len(os.sched_getaffinity(0)) >= 2 else [])
     for mode in ('single_process', 'processes_unpinned'):

@@ -130,7 +130,7 @@ def test_a_bad_argument_ends_the_launch_before_anything_starts(launch_file, tmp_
     assert not (tmp_path / 'bag').exists()  # refused before any run file is written
 
 
-def test_an_existing_bag_is_refused_unless_overwrite(launch_file, tmp_path):
+def test_an_existing_bag_is_refused_unless_overwrite(launch_file, tmp_path, faults):
     bag = tmp_path / 'bag'
     _run(launch_file, tmp_path)   # writes the run file only
     (bag / 'bag_0.mcap').write_bytes(b'an earlier recording')
@@ -143,6 +143,7 @@ def test_an_existing_bag_is_refused_unless_overwrite(launch_file, tmp_path):
     assert (bag / 'bag_0.mcap').read_bytes() == b'an earlier recording'
     _run(launch_file, tmp_path, overwrite='true')
     assert sorted(p.name for p in bag.iterdir()) == ['params.yaml']   # the new run file
+    faults.add('no data lost by the tools', 'launch into an existing bag', refused=1)
 
 
 def test_a_bad_parameter_in_the_preset_file_is_one_line(launch_file, tmp_path):

@@ -2,7 +2,7 @@
 
 :class:`McapFileWriter` writes the bytes ``mcap.writer.Writer`` (mcap 1.6.0) writes when it is
 configured as :class:`servo_sim.bag.writer.BagWriter` needs it -- chunked, every index,
-statistics, summary offsets, CRCs of chunks and summary, no data-section CRC -- for the same
+statistics, summary offsets, CRCs of chunks, data section and summary -- for the same
 sequence of calls (a test asserts byte equality).  The difference is the cost of a message:
 ``add_message`` only queues it (one tuple appended, the chunk limits checked;
 ``add_messages`` does the same for a batch without a call per message); the queue is
@@ -120,6 +120,8 @@ class McapFileWriter:
         self._chunk_count = 0
         self._metadata_count = 0
         self._finished = False
+        # CRC-32 of the data section (magic to DataEnd) so far; None once DataEnd is written
+        self._data_crc: Optional[int] = 0
         # what the stream holds for sure: (position, messages per channel, messages, first
         # and last log time) at the last successful flush() (see :meth:`durable`)
         self._durable: Tuple[int, Dict[int, int], int, int, int] = (0, {}, 0, 0, 0)
@@ -138,6 +140,8 @@ class McapFileWriter:
                     raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
                 view = view[more:]
         self._pos += len(data)
+        if self._data_crc is not None:
+            self._data_crc = zlib.crc32(data, self._data_crc)
 
     def _flush_records(self) -> None:
         self._write(self._records.end())
@@ -350,7 +354,9 @@ class McapFileWriter:
             return
         self._finished = True
         self._finalize_chunk()
-        DataEnd(0).write(self._records)
+        self._flush_records()
+        DataEnd(self._data_crc or 0).write(self._records)
+        self._data_crc = None
         self._flush_records()
         summary_start = self._pos
         summary = RecordBuilder()

@@ -43,6 +43,7 @@ _FOOTER_LEN = _FOOTER.size
 _MESSAGE_HEAD = Struct('<HIQQ')           # channel id, sequence, log time, publish time
 _CHUNK_HEAD = Struct('<QQQII')            # start, end, uncompressed size, crc, compression len
 _U64 = Struct('<Q')
+_DATA_END = Struct('<BQI')                # opcode, length, data section crc
 _MESSAGE_ENCODING = 'cdr'
 _SCHEMA_ENCODINGS = ('ros2msg', 'ros2idl')
 # What a broken file can make the mcap library, zstandard or lz4.frame raise on parsing.
@@ -216,10 +217,37 @@ class BagReader:
                 raise BagError(f'{self.path}: corrupt MCAP: summary section fails its CRC check')
         return True
 
+    def _check_data_crc(self, data_end_at: int) -> None:
+        """Check the data-section CRC of the DataEnd record at byte ``data_end_at`` (when
+        there is one and it is set): it covers every byte before it, the records outside
+        chunks (Header, Metadata) too."""
+        self._file.seek(data_end_at)
+        record = self._file.read(_DATA_END.size)
+        if len(record) != _DATA_END.size:
+            return
+        opcode, length, crc = _DATA_END.unpack(record)
+        if opcode != Opcode.DATA_END or length != 4 or not crc:
+            return
+        self._file.seek(0)
+        computed = 0
+        left = data_end_at
+        while left > 0:
+            block = self._file.read(min(left, 1 << 20))
+            if not block:
+                return
+            computed = zlib.crc32(block, computed)
+            left -= len(block)
+        if computed != crc:
+            raise BagError(f'{self.path}: corrupt MCAP: data section fails its CRC check')
+
     def _open_indexed(self) -> bool:
         """Read header, summary and metadata through the index; False if not usable."""
         if not self._summary_crc_ok():
             return False
+        self._file.seek(self._size - len(MAGIC) - _FOOTER_LEN)
+        _, _, summary_start, _, _ = _FOOTER.unpack(self._file.read(_FOOTER_LEN))
+        data_end = summary_start or self._size - len(MAGIC) - _FOOTER_LEN
+        self._check_data_crc(data_end - _DATA_END.size)
         try:
             self._file.seek(0)
             reader = SeekingReader(self._file, validate_crcs=True)
@@ -282,7 +310,8 @@ class BagReader:
             elif isinstance(record, Metadata):
                 self._metadata.append(record)
             elif isinstance(record, Footer):
-                self.complete = True
+                # finished only with the closing magic after it (not cut within the magic)
+                self.complete = expect_complete
         if first:
             raise BagError(f'{self.path}: truncated MCAP file: no complete Header record')
         self.start_time_ns, self.end_time_ns = start, end
@@ -325,6 +354,8 @@ class BagReader:
                 yield from records
                 if opcode == Opcode.FOOTER:
                     return
+            elif opcode == Opcode.DATA_END:
+                self._check_data_crc(pos)
             pos = end
         if expect_complete:
             raise BagError(f'{self.path}: corrupt MCAP: no Footer record')

@@ -87,7 +87,8 @@ def reindex(bag_dir: Union[str, Path], *, repair: bool = True) -> Dict[str, Any]
     """Rebuild ``bag_dir/metadata.yaml`` from the bag's .mcap file; return the metadata.
 
     With ``repair``, an unfinished .mcap (killed writer) is first rewritten as a finished
-    one. Raises BagError (one line, naming the file) if there is no readable bag.
+    one; a finished one is read through (every chunk's CRC checked). Raises BagError (one
+    line, naming the file) if there is no readable bag.
     """
     bag_dir = Path(bag_dir)
     if not bag_dir.is_dir():
@@ -100,6 +101,9 @@ def reindex(bag_dir: Union[str, Path], *, repair: bool = True) -> Dict[str, Any]
                               custom_data=_custom_data(reader, bag_dir), strict_qos=False)
         if repair and not reader.complete:
             _rewrite(reader, info)
+        else:  # every chunk read once: a corrupt one is refused, not indexed
+            for _ in reader.messages():
+                pass
     write_metadata_file(bag_dir, info)
     # the space a killed writer held for ending its bag (BagWriter's reserve)
     (bag_dir / RESERVE_FILE).unlink(missing_ok=True)

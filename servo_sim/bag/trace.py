@@ -28,6 +28,8 @@ SIGNAL_SOURCES = {
     'u_drive': ('drive_command', 'effort'),
 }
 LOOP_TOPIC_NAMES = frozenset(topic for topic, _ in SIGNAL_SOURCES.values())
+#: the type of every loop topic
+JOINT_STATE = 'sensor_msgs/msg/JointState'
 
 
 def read_trace(path: str | Path, *, namespace: str | None = None,
@@ -49,6 +51,9 @@ def read_trace(path: str | Path, *, namespace: str | None = None,
             if base not in LOOP_TOPIC_NAMES or (namespace is not None
                                                 and prefix != namespace.rstrip('/')):
                 continue
+            if msg.msgtype != JOINT_STATE:
+                raise BagError(f'{path}: topic {msg.topic} holds {msg.msgtype} messages, not '
+                               f'{JOINT_STATE}')
             data = decode_joint_state(msg.data)
             row = (data.position, data.velocity, data.effort)
             columns.setdefault(base, {})[data.stamp_ns] = row

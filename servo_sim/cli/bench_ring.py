@@ -16,8 +16,7 @@ the same QoS (LOOP_QOS, the recorder's RECORD_QOS), raw subscriptions, the same 
 sizes the real nodes publish.  A node publishes when it has one message of each input (one
 tick in flight at a time, as in lockstep); nothing is decoded, computed or written.  With
 one process per node the ring is placed on the CPUs as the runner places the graph
-(``affinity='auto'``: :func:`servo_sim.cli.experiment.cpu_affinity`, the relay nodes' event
-threads at SCHED_IDLE; ``'pin'``: pinned only), or not at all.
+(``affinity='auto'``: :func:`servo_sim.cli.experiment.cpu_affinity`), or not at all.
 ``python -m servo_sim.cli.bench_ring ROLE --ticks N --namespace NS`` is one ring node in a
 process of its own.
 """
@@ -339,7 +338,7 @@ class Ring:
             self._connect(monitor)
             roles_pids = dict(zip(roles, (p.pid for p in self.procs)))
             # once connected, as the runner does
-            pin_processes(roles_pids, cpus, idle_events=self.affinity == 'auto')
+            pin_processes(roles_pids, cpus)
             start = 0.0
             watch = CpuWatch(lambda: roles_pids, lambda: start, lambda: self._end)
             watch.start()

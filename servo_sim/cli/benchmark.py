@@ -441,8 +441,6 @@ def bench_graph(report: Report, settings: Settings, config: Config, preset: str,
     rates: dict[str, float] = {}
     modes = (('single_process', True, 'off', GOAL_SINGLE_PROCESS, '--single-process'),
              ('processes', False, 'auto', GOAL_PROCESSES, 'separate processes'),
-             ('processes_pin', False, 'pin', GOAL_PROCESSES,
-              'separate processes, --affinity pin'),
              ('processes_unpinned', False, 'off', GOAL_PROCESSES,
               'separate processes, --affinity off'))
     runs: dict[str, tuple[list[dict[str, float]], list[dict[str, float]], list[str]]] = {

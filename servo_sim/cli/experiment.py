@@ -11,8 +11,7 @@ nodes with it, waits until the graph is connected (matched endpoints, no fixed s
 the plant (``~/start``), shows progress, lets the recorder close the bag after the last tick,
 stops every process (also on Ctrl-C or when a node dies) and prints the step metrics.
 A lockstep run of separate processes pins the nodes of its critical path to one CPU and the
-others to the rest once the graph is connected (:func:`cpu_affinity`, :func:`pin_process`),
-and runs the relay nodes' middleware event threads at SCHED_IDLE (:func:`idle_event_threads`).
+others to the rest once the graph is connected (:func:`cpu_affinity`, :func:`pin_process`).
 Exit code 0 on success; 1 with a one-line reason on any failure; 130 on Ctrl-C or SIGTERM;
 2 for bad arguments.
 """
@@ -62,17 +61,17 @@ DRAIN_TIMEOUT_S = 120.0
 DRAIN_QUIET_S = 1.0
 #: The runner checks children, stalls, progress and --set changes at least this often [s].
 SLICE_S = 0.05
-#: ``--affinity``: ``auto`` pins a lockstep graph of separate processes (see cpu_affinity)
-#: and idles the relay nodes' middleware event threads; ``pin`` only pins (to compare);
-#: ``off`` leaves the processes to the OS.
+#: ``--affinity``: ``auto`` pins a lockstep graph of separate processes (see cpu_affinity);
+#: ``pin`` is the same (it once differed; scripts may name it); ``off`` leaves the processes
+#: to the OS.
 AFFINITY_MODES = ('auto', 'pin', 'off')
 #: The ``--affinity`` modes that pin.
 PINNING_MODES = ('auto', 'pin')
 #: The processes ``--affinity auto`` keeps off the relay's CPU: the nodes off a lockstep
 #: tick's critical path (the test suite checks this against the node classes' topology).
 SIDE_NODES = frozenset((RECORDER, STEP_REFERENCE))
-#: Thread names of the middleware's timed-event threads (Fast DDS: ``dds.ev.N``).
-EVENT_THREAD_PREFIX = 'dds.ev'
+#: notes about a parameter file printed at most (a file of many unknown names: the rest counted)
+MAX_NOTES = 10
 #: Parameters only the runner sets (a --set of them is refused), and why.
 RUNNER_OWNED = {
     (PLANT, 'duration'): 'from --duration; the recorder stops after that many ticks',
@@ -202,44 +201,17 @@ def pin_process(pid: int, cpus: Collection[int]) -> None:
                 pass  # the thread ended, or a CPU went away (cpuset changed)
 
 
-def idle_event_threads(pid: int) -> int:
-    """Run the middleware's timed-event threads of process ``pid`` at ``SCHED_IDLE``; return
-    how many were set (best effort, Linux /proc; 0 where there are none).
+def pin_processes(pids: Mapping[str, int], plan: Mapping[str, Collection[int]]) -> None:
+    """:func:`pin_process` every process of ``pids`` (name -> pid) that ``plan`` names.
 
-    Fast DDS runs one such thread per participant (named ``dds.ev.N``: heartbeats, ACKNACK
-    responses, discovery announcements).  Every publish to a reader in another process
-    restarts its heartbeat timer and wakes it: in a pinned lockstep graph several times per
-    tick in the plant, each time preempting the node's executor thread on the shared
-    relay CPU (two context switches).  At ``SCHED_IDLE`` it no longer preempts; it runs when
-    the node waits for its next message, and under full load the scheduler still gives it a
-    small share, so its protocol work is late, never lost.  It stays so until the process
-    ends (leaving SCHED_IDLE may need privileges a user does not have).
+    Only the CPU set changes: the threads keep their scheduling policy.  (Running the
+    middleware's timed-event threads, ``dds.ev.N``, at SCHED_IDLE saved nothing measurable
+    and, on a loaded machine, starved Fast DDS's heartbeats and repairs for seconds: lockstep
+    runs stalled.)
     """
-    count = 0
-    try:
-        tasks = list(Path(f'/proc/{pid}/task').iterdir())
-    except OSError:
-        return 0
-    for task in tasks:
-        try:
-            if (task / 'comm').read_text().startswith(EVENT_THREAD_PREFIX):
-                os.sched_setscheduler(int(task.name), os.SCHED_IDLE, os.sched_param(0))
-                count += 1
-        except (OSError, AttributeError):
-            pass  # the thread ended, or no SCHED_IDLE on this OS
-    return count
-
-
-def pin_processes(pids: Mapping[str, int], plan: Mapping[str, Collection[int]], *,
-                  idle_events: bool = False) -> None:
-    """:func:`pin_process` every process of ``pids`` (name -> pid) that ``plan`` names; with
-    ``idle_events`` the relay nodes' middleware event threads go to SCHED_IDLE
-    (:func:`idle_event_threads`)."""
     for name, cpus in plan.items():
         if name in pids:
             pin_process(pids[name], cpus)
-            if idle_events and name not in SIDE_NODES:
-                idle_event_threads(pids[name])
 
 
 def check_affinity(affinity: str) -> None:
@@ -260,8 +232,7 @@ def cpu_affinity(names: Iterable[str], *, cpus: Collection[int] | None = None
     own work (``servo_benchmark`` measures both placements side by side).  So the relay
     nodes share the last allowed CPU, and the nodes beside the relay (:data:`SIDE_NODES`:
     the recorder, which only listens, and step_reference, which feeds p_controller from the
-    side) get the others; :func:`pin_processes` also runs the relay nodes' middleware
-    event threads at SCHED_IDLE (:func:`idle_event_threads`).  With fewer than two allowed
+    side) get the others.  With fewer than two allowed
     CPUs (``cpus``, default this process's) nothing is pinned.  Real time is not pinned: at
     1 kHz the relay nodes alone need 0.9-1.2 ms of CPU per 1-ms period here, no slack for a
     one-period deadline.  Nor is anything on an OS without ``sched_setaffinity``.
@@ -421,8 +392,6 @@ class Runner:
         #: process name -> CPU set the runner pins it to ({}: none; see cpu_affinity)
         self.cpus = (cpu_affinity(run_nodes()) if affinity in PINNING_MODES and self.lockstep
                      and not single_process else {})
-        #: pinned, the relay nodes' middleware event threads go to SCHED_IDLE (``auto``)
-        self.idle_events = affinity == 'auto'
         self.progress = sys.stderr.isatty() if progress is None else progress
         self.stall_s = self.config[PLANT]['stall_timeout']
         self.procs: dict[str, subprocess.Popen] = {}
@@ -470,7 +439,7 @@ class Runner:
             self._connect(node, self._check_children)
             # pinned once connected: the processes start up on every CPU, the loop runs on one
             pids = {name: proc.pid for name, proc in self.procs.items()}
-            pin_processes(pids, self.cpus, idle_events=self.idle_events)
+            pin_processes(pids, self.cpus)
             self._apply_changes(node, before_start=True)
             mcap = self.out / f'{self.out.name}_0.mcap'
             with frozen_heap():
@@ -835,10 +804,8 @@ def _parser() -> argparse.ArgumentParser:
                         help='auto (default): a lockstep run of separate processes pins the '
                         'relay nodes (plant, encoder, p_controller, lead_compensator, '
                         'friction_compensator) to one CPU and step_reference and the recorder '
-                        'to the others (with >= 2 CPUs) and runs the relay nodes\' '
-                        'middleware event threads at SCHED_IDLE; pin: the same pinning, '
-                        'event threads left as they are (to compare); off: the OS places '
-                        'every process')
+                        'to the others (with >= 2 CPUs); pin: the same (kept for scripts '
+                        'that name it); off: the OS places every process')
     parser.add_argument('--overwrite', action='store_true',
                         help='replace a bag already in the output directory (and its '
                         'metrics.json, response.png and params.yaml); without it such a run '
@@ -858,8 +825,11 @@ def main(argv: list[str] | None = None) -> int:
             return _run_all(args)
         changes = tuple(ScheduledChange.parse(text) for text in args.set)
         name, loaded = read(args.preset, namespace=args.namespace)
-        for note in loaded.notes:
+        for note in loaded.notes[:MAX_NOTES]:
             print(f'experiment: note: {note}', file=sys.stderr)
+        if len(loaded.notes) > MAX_NOTES:
+            print(f'experiment: note: ... and {len(loaded.notes) - MAX_NOTES} more notes of '
+                  f'the same kinds', file=sys.stderr)
         config = loaded.config
         mismatch = model_mismatches(config)
         if mismatch:

@@ -22,7 +22,7 @@ from sensor_msgs.msg import JointState
 from servo_sim.core.cdr import joint_state_decoder, joint_state_encoder, JointStateData
 from servo_sim.errors import MessageError
 from servo_sim.nodes.runtime import (DropCounts, LOOP_DEPTH, LOOP_QOS, raw_publish,
-                                     SchemaParameters, reject)
+                                     SchemaParameters, reject, Unannounced)
 from servo_sim.params import tick_ns
 
 
@@ -132,6 +132,7 @@ class BlockNode(Node):
                 LOOP_QOS, raw=True)
             for topic in self.inputs]
         self.dropped = DropCounts(self, 'inputs')
+        self.unannounced = Unannounced(self, self.subscriptions_)
 
     def _set(self, name: str, value: Any) -> None:
         self.block.set(name, value)

@@ -34,7 +34,7 @@ from servo_sim.core.cdr import (decode_joint_state, encode_clock, joint_state_de
 from servo_sim.core.plant import Plant
 from servo_sim.errors import MessageError
 from servo_sim.nodes.runtime import (DropCounts, LATEST_QOS, LOOP_QOS, main_for, raw_publish,
-                                     SchemaParameters, reject, steady_timer)
+                                     SchemaParameters, reject, steady_timer, Unannounced)
 from servo_sim.params import PLANT, seconds_to_ns, tick_ns
 
 _HOUSEKEEPING_S = 0.05
@@ -111,6 +111,7 @@ class PlantNode(Node):
         self.start_srv = self.create_service(Trigger, '~/start', self._on_start)
         self.dropped = DropCounts(self, 'servo loop', publish=False)  # in our diagnostics
         self._dropped_reported = 0
+        self.unannounced = Unannounced(self, [self.command_sub])
         self.timer = steady_timer(self, _HOUSEKEEPING_S, self._housekeeping)
         self.add_post_set_parameters_callback(self._after_set)
         how = ('once drive_command has a publisher and joint_states a subscriber, or on '
@@ -395,7 +396,9 @@ class PlantNode(Node):
                      else 'running' if self.started else 'waiting to start'))
         status.values = [KeyValue(key='mode', value=self.params.values['mode'])] + [
             KeyValue(key=key, value=f'{value:g}') for key, value in stats.items()] + \
-            self.dropped.values()
+            self.dropped.values() + [
+            KeyValue(key=f'unannounced {topic}', value=str(n))
+            for topic, n in sorted(self.unannounced.taken.items())]
         self._dropped_reported = self.dropped.total
         msg = DiagnosticArray(status=[status])
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.k * self.ts_ns, 10 ** 9)

@@ -35,7 +35,7 @@ from servo_sim.bag.writer import BagWriter
 from servo_sim import paramfile
 from servo_sim.errors import BagError, ServoSimError
 from servo_sim.nodes.runtime import (DropCounts, LATEST_QOS, LOOP_DEPTH, main_for, RECORD_QOS,
-                                     reject, SchemaParameters, steady_timer)
+                                     reject, SchemaParameters, steady_timer, Unannounced)
 from servo_sim.nodes.plant import FINISHED
 from servo_sim.params import config_from_file, model_mismatches, RECORDER
 
@@ -147,6 +147,7 @@ class RecorderNode(Node):
                 self._need_publisher.add(channel)
         for topic, msg_type, type_name, qos in EVENT_TOPICS:
             self._subscribe(topic, msg_type, type_name, qos, loop=False)
+        self.unannounced = Unannounced(self, self._subs_by_channel.values())
         self.writer.flush()  # the topics reach the file now: a recorder killed early keeps them
         ready_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)

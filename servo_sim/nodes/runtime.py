@@ -32,6 +32,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -267,6 +268,121 @@ class DropCounts:
         self._pub.publish(DiagnosticArray(status=[status]))
 
 
+def take_response(client: Any) -> bool:
+    """Take one waiting response of ``client`` and complete its request's future, as the
+    executor does for a response event; False if none waits (or the client is gone)."""
+    try:
+        with client.handle:
+            header, response = client.handle.take_response(client.srv_type.Response)
+    except InvalidHandle:
+        return False
+    if header is None:
+        return False
+    try:
+        future = client.get_pending_request(header.request_id.sequence_number)
+    except KeyError:   # cancelled meanwhile
+        return True
+    if not future.done():
+        future.set_result(response)
+    return True
+
+
+def take_request(service: Any) -> bool:
+    """Take one waiting request of ``service``, answer it with the service's callback, as the
+    executor does for a request event; False if none waits (or the service is gone)."""
+    try:
+        with service.handle:
+            request, header = service.handle.service_take_request(service.srv_type.Request)
+    except InvalidHandle:
+        return False
+    if header is None:
+        return False
+    service.send_response(service.callback(request, service.srv_type.Response()), header)
+    return True
+
+
+class Unannounced:
+    """Takes what waits in a node's readers with no executor event for it.
+
+    rclpy's EventsExecutor takes, per new-data event of the middleware, as many messages
+    (requests, responses) as that event counted.  Now and then (several graphs at once, a
+    loaded machine) a message stays in a reader with no event left for it: seen as a
+    lockstep stall, the plant waiting for a ``drive_command`` that the recorder of the same
+    graph had received, and as a parameter service that never answers.  In lockstep
+    nothing else arrives until that message is used, so nothing would ever take it.  Once
+    ``idle_s`` [s] have passed with no callback on any of ``subscriptions``, this takes what
+    waits in them and hands it to the subscription's own callback, in the reader's order,
+    and answers the requests and completes the responses that wait for the node's services
+    and clients.  ``taken`` counts them per topic or service (a WARN line for each poll that
+    found some).
+    """
+
+    def __init__(self, node: Node, subscriptions: Iterable[Any], *,
+                 idle_s: float = 0.05) -> None:
+        self._node = node
+        self._subs = list(subscriptions)
+        self.taken: dict[str, int] = {}
+        self._calls = 0
+        self._calls_at_poll = -1
+        self._idle_s = idle_s
+        for sub in self._subs:
+            sub.callback = self._counting(sub.callback)
+        self._timer = steady_timer(node, idle_s, self._poll)
+
+    def _counting(self, callback: Callable[[Any], Any]) -> Callable[[Any], Any]:
+        def counted(message: Any) -> Any:
+            self._calls += 1
+            return callback(message)
+        return counted
+
+    @property
+    def total(self) -> int:
+        """Messages, requests and responses taken by the poll so far."""
+        return sum(self.taken.values())
+
+    def _poll(self) -> None:
+        idle = self._calls == self._calls_at_poll
+        self._calls_at_poll = self._calls
+        if not idle:
+            return
+        for sub in self._subs:
+            found = 0
+            while True:
+                try:
+                    with sub.handle:
+                        taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                except InvalidHandle:  # destroyed meanwhile
+                    return
+                if taken is None:
+                    break
+                found += 1
+                sub.callback(taken[0])
+            self._count(sub, found)
+        for service in list(self._node.services):
+            found = 0
+            while take_request(service):
+                found += 1
+            self._count(service, found)
+        for client in list(self._node.clients):
+            found = 0
+            while take_response(client):
+                found += 1
+            self._count(client, found)
+
+    def _count(self, entity: Any, found: int) -> None:
+        if not found:
+            return
+        try:
+            name = entity.topic_name if hasattr(entity, 'topic_name') else entity.srv_name
+        except InvalidHandle:
+            return
+        self.taken[name] = self.taken.get(name, 0) + found
+        self._node.get_logger().warning(
+            f'{name}: took {found} message(s) that waited {self._idle_s:g} s or more with no '
+            f'callback (executor event missed or late; {self.taken[name]} so far); the loop '
+            f'goes on')
+
+
 def raw_publish(publisher: Any) -> Callable[[bytes], None]:
     """``publish(data: bytes)`` of ``publisher`` without rclpy's per-call wrapper.
 
@@ -345,6 +461,8 @@ def call_service(client: Any, request: Any, *, spin: Callable[[Future | None], N
         if time.monotonic() > deadline:
             raise ServiceTimeout(f'{client.srv_name} did not answer')
         spin(future)
+        if not future.done():   # a response with no executor event for it (Unannounced)
+            take_response(client)
     return future.result()
 
 
@@ -473,6 +591,26 @@ def node_help(factory: Any, program: str) -> str:
             f'{help_text(factory.schema_node)}')
 
 
+def check_params_files(argv: Sequence[str]) -> None:
+    """ParameterError (one line: the file, the line, what is wrong) for a ``--params-file``
+    of ``argv``'s ROS arguments that rcl would refuse too, read as rcl reads it
+    (:mod:`servo_sim.paramfile`); rcl's own refusal is a log line plus a long text."""
+    from servo_sim import paramfile
+    ros = False
+    for k, arg in enumerate(argv):
+        if arg == '--ros-args':
+            ros = True
+        elif arg == '--':
+            ros = False
+        elif ros and arg == '--params-file' and k + 1 < len(argv):
+            try:
+                paramfile.read(argv[k + 1])
+            except ParameterError as err:
+                if not getattr(err, 'rcl_takes', False):
+                    raise
+                # rcl takes it: the node starts as with any file rcl accepts
+
+
 def main_for(factory: type[Node], args: list[str] | None = None) -> int:
     """Shared ``main()``: init, build the node, spin, shut down cleanly.
 
@@ -484,6 +622,11 @@ def main_for(factory: type[Node], args: list[str] | None = None) -> int:
     if '-h' in own or '--help' in own:
         print(node_help(factory, Path(argv[0]).name if argv else factory.schema_node))
         return 0
+    try:
+        check_params_files(argv)
+    except ParameterError as err:
+        print(f'error: {err}', file=sys.stderr)
+        return 2
     try:
         stop = init(args)
     except KeyboardInterrupt:  # Ctrl-C before our handler was in place: a quiet stop

@@ -65,7 +65,7 @@ def _library(calls, *, compression, chunk_size, chunk_messages):
     writer = Writer(out, chunk_size=chunk_size, compression=_LIBRARY_COMPRESSION[compression],
                     index_types=IndexType.ALL, repeat_channels=True, repeat_schemas=True,
                     use_chunking=True, use_statistics=True, use_summary_offsets=True,
-                    enable_crcs=True)
+                    enable_crcs=True, enable_data_crcs=True)
     writer.start(profile='ros2', library='test')
     out.dirty = False
     pending = [0]

@@ -12,9 +12,8 @@ import sys
 import pytest
 
 from servo_sim.cli.bench_ring import count_hops
-from servo_sim.cli.experiment import (cpu_affinity, ExperimentError, idle_event_threads,
-                                      pin_process, pin_processes, Runner, ScheduledChange,
-                                      SIDE_NODES)
+from servo_sim.cli.experiment import (cpu_affinity, ExperimentError, pin_process,
+                                      pin_processes, Runner, ScheduledChange, SIDE_NODES)
 from servo_sim.errors import ParameterError
 from servo_sim.params import RECORDER
 from servo_sim.presets import load, run_nodes
@@ -67,7 +66,6 @@ def test_only_a_lockstep_run_of_processes_is_pinned(kwargs, pinned, tmp_path, mo
     name, config = load('linear')
     runner = Runner(name=name, config=config, out=tmp_path / 'bag', duration=0.1, **kwargs)
     assert runner.cpus == (cpu_affinity(run_nodes(), cpus={0, 1}) if pinned else {})
-    assert runner.idle_events == (kwargs.get('affinity', 'auto') == 'auto')
 
 
 def test_unknown_affinity_is_refused(tmp_path):
@@ -239,29 +237,16 @@ def _policies(proc: subprocess.Popen) -> dict[str, int]:
         proc.communicate('\n', timeout=10)
 
 
-def test_idle_event_threads_idles_the_middleware_event_thread_only():
-    proc = _child(_NAMED_CHILD)
-    assert idle_event_threads(proc.pid) == 1
-    policies = _policies(proc)
-    assert policies.pop('dds.ev.0') == os.SCHED_IDLE
-    assert len(policies) == 3  # main, shm, worker
-    assert set(policies.values()) == {os.SCHED_OTHER}, policies
-
-
-@pytest.mark.parametrize('idle_events', [True, False])
-def test_pin_processes_idles_the_event_threads_of_relay_nodes_not_side_nodes(idle_events):
+def test_pin_processes_leaves_every_thread_at_its_scheduling_policy():
+    """Only CPU sets change: the middleware's event thread (``dds.ev.N``) keeps its policy
+    (at SCHED_IDLE it starved on a loaded machine and lockstep runs stalled)."""
     allowed = sorted(os.sched_getaffinity(0))
     relay, side = _child(_NAMED_CHILD), _child(_NAMED_CHILD)
     pin_processes({'plant': relay.pid, RECORDER: side.pid},
-                  {'plant': {allowed[-1]}, RECORDER: {allowed[0]}}, idle_events=idle_events)
-    assert _policies(relay)['dds.ev.0'] == (os.SCHED_IDLE if idle_events else os.SCHED_OTHER)
-    assert set(_policies(side).values()) == {os.SCHED_OTHER}
-
-
-def test_idle_event_threads_of_a_process_that_is_gone_does_nothing():
-    proc = subprocess.Popen([sys.executable, '-c', 'pass'])
-    proc.wait()
-    assert idle_event_threads(proc.pid) == 0
+                  {'plant': {allowed[-1]}, RECORDER: {allowed[0]}})
+    for proc in (relay, side):
+        policies = _policies(proc)
+        assert 'dds.ev.0' in policies and set(policies.values()) == {os.SCHED_OTHER}, policies
 
 
 def test_pin_process_of_a_process_that_is_gone_does_nothing():
@@ -382,7 +367,7 @@ def test_a_run_into_an_existing_bag_is_refused_before_anything_starts(tmp_path):
     assert sorted(p.name for p in bag.iterdir()) == ['bag_0.mcap']
 
 
-def test_experiment_refuses_an_existing_bag_and_overwrite_replaces_it(tmp_path):
+def test_experiment_refuses_an_existing_bag_and_overwrite_replaces_it(tmp_path, faults):
     out = tmp_path / 'linear'
     command = [os.path.join(os.path.dirname(sys.executable), 'experiment'), 'linear',
                '--single-process', '--duration', '0.05', '--out', str(out)]
@@ -402,3 +387,4 @@ def test_experiment_refuses_an_existing_bag_and_overwrite_replaces_it(tmp_path):
     assert third.returncode == 0, third.stderr
     assert not (out / 'response.png').exists()   # derived from the replaced bag: gone
     assert json.loads((out / 'metrics.json').read_text())['metrics']
+    faults.add('no data lost by the tools', 'experiment into an existing bag', refused=1)

@@ -20,7 +20,7 @@ def own_domain(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 
-def test_a_short_soak_samples_every_process_and_checks_every_tick(own_domain, tmp_path):
+def test_a_short_soak_samples_every_process_and_checks_every_tick(own_domain, tmp_path, faults):
     report = soak(ticks=3000, out=tmp_path / 'soak', sample_s=0.1)
     assert set(report.samples) == {'plant', 'encoder', 'step_reference', 'p_controller',
                                    'lead_compensator', 'friction_compensator', 'recorder'}
@@ -29,6 +29,8 @@ def test_a_short_soak_samples_every_process_and_checks_every_tick(own_domain, tm
     for name in report.samples:   # a Python node with rclpy holds tens of MiB
         assert 20 * 1024 < report.at(name, 0.10) < 1024 * 1024, name
     assert 'ticks missing or repeated' in report.table()
+    faults.add('load', 'soak, 3000 ticks (200,000 by hand: docs/reliability.md)', handled=1,
+               checked=sum(report.counts.values()), lost=report.lost)
 
 
 def test_check_bag_finds_a_missing_and_a_repeated_tick(tmp_path):

@@ -192,11 +192,10 @@ def test_bad_runtime_parameter_is_refused_and_node_keeps_running(ros_env):
         reason = set_remote_parameter(node, '/lead_compensator', 'mode', 'realtime',
                                       spin=spin)
         assert 'read-only' in reason.lower() or 'read only' in reason.lower()
+        from servo_sim.nodes.runtime import call_service
         client = node.create_client(GetParameters, '/lead_compensator/get_parameters')
-        future = client.call_async(GetParameters.Request(names=['t2']))
-        while not future.done():
-            spin()
-        assert future.result().values[0].double_value == defaults('lead_compensator')['t2']
+        got = call_service(client, GetParameters.Request(names=['t2']), spin=spin, timeout=30)
+        assert got.values[0].double_value == defaults('lead_compensator')['t2']
         assert under.proc.poll() is None
         assert set_remote_parameter(node, '/lead_compensator', 't2', 0.02, spin=spin) == ''
     assert under.proc.returncode == 0, under.stderr
@@ -225,12 +224,11 @@ def test_refused_changes_are_warnings_and_closed_ranges_are_described(ros_env):
         for (name, value), _ in refused.items():
             reason = set_remote_parameter(node, '/plant', name, value, spin=spin, timeout=30)
             assert reason, (name, value)
+        from servo_sim.nodes.runtime import call_service
         client = node.create_client(DescribeParameters, '/plant/describe_parameters')
-        future = client.call_async(DescribeParameters.Request(
-            names=['rate_hz', 'substeps', 'gear_ratio', 'friction.model']))
-        while not future.done():
-            spin()
-        rate, substeps, gear, model = future.result().descriptors
+        rate, substeps, gear, model = call_service(client, DescribeParameters.Request(
+            names=['rate_hz', 'substeps', 'gear_ratio', 'friction.model']), spin=spin,
+            timeout=30).descriptors
         assert [(r.from_value, r.to_value) for r in rate.floating_point_range] == \
             [(1.0, 100000.0)]
         assert [(r.from_value, r.to_value) for r in substeps.integer_range] == [(1, 10000)]
@@ -324,7 +322,8 @@ TICK_TOPICS = tick_topics()
 
 
 @pytest.mark.parametrize('node', run_nodes())
-def test_killed_node_fails_the_run_and_leaves_nothing(node, ros_env, start_runner, tmp_path):
+def test_killed_node_fails_the_run_and_leaves_nothing(
+        node, ros_env, start_runner, tmp_path, faults):
     """SIGKILL of any one node mid-run: the runner ends (under 1 s after the kill on an idle
     machine here; not asserted), exit 1, one line naming the node and the tick; no process
     is left; the bag holds every tick up to the fault once (read by the mcap library, its
@@ -377,9 +376,12 @@ def test_killed_node_fails_the_run_and_leaves_nothing(node, ros_env, start_runne
         short = {topic: len(stamps[topic]) for topic in TICK_TOPICS
                  if len(stamps[topic]) < recorded - 1}
         assert not short, (recorded, short)
+    faults.add('faults in the loop', 'SIGKILL of one node mid-run (each of the 7)', handled=1,
+               checked=sum(len(stamps[t]) for t in TICK_TOPICS),
+               lost=max(0, fault_tick + 1 - recorded) * len(TICK_TOPICS))
 
 
-def test_a_full_disk_stops_the_recorder_with_one_line(small_disk, start_runner):
+def test_a_full_disk_stops_the_recorder_with_one_line(small_disk, start_runner, faults):
     """The bag on a 1 MiB file system: when it is full the recorder ends the bag at its last
     flushed chunk and exits 2 with one line; the runner stops the run and names it; the bag
     is readable as it is (no reindex), every tick once from 0."""
@@ -396,9 +398,12 @@ def test_a_full_disk_stops_the_recorder_with_one_line(small_disk, start_runner):
     for topic in TICK_TOPICS:
         assert_every_tick_once(stamps[topic], 1_000_000, topic)
     assert len(stamps['/joint_states']) > 500
+    faults.add('disk', 'no space left while recording (1 MiB tmpfs)', handled=1,
+               checked=sum(len(stamps[t]) for t in TICK_TOPICS), lost=0)
 
 
-def test_a_directory_that_becomes_unwritable_keeps_the_recording(start_runner, tmp_path):
+def test_a_directory_that_becomes_unwritable_keeps_the_recording(
+        start_runner, tmp_path, faults):
     """The bag directory made immutable (chattr +i: not even root may add a file) while
     the loop runs: the .mcap, open already, is finished and complete; metadata.yaml cannot
     be written, which the recorder says in one line (exit 2) with the way out; once the
@@ -433,6 +438,8 @@ def test_a_directory_that_becomes_unwritable_keeps_the_recording(start_runner, t
     for topic in TICK_TOPICS:
         assert len(stamps[topic]) == 4001
         assert_every_tick_once(stamps[topic], 1_000_000, topic)
+    faults.add('disk', 'bag directory made unwritable while recording', handled=1,
+               checked=4001 * len(TICK_TOPICS), lost=0)
 
 
 @contextmanager
@@ -468,10 +475,7 @@ def _graph_by_hand(env: dict[str, str], bag: Path, duration: float
         stop_processes(procs.values())
 
 
-@pytest.mark.xfail(strict=False, raises=subprocess.TimeoutExpired,
-                   reason='intermittent stall before the last tick under load, cause not '
-                   'found: docs/reliability.md, Known problem')
-def test_a_restarted_controller_resumes_the_loop(ros_env, tmp_path):
+def test_a_restarted_controller_resumes_the_loop(ros_env, tmp_path, faults):
     """A graph started by hand (lockstep): p_controller SIGKILLed mid-run and started again.
     The plant waits at the tick in flight; the new controller gets the last 1000 ticks of
     its inputs from the transient-local history and answers the one the plant waits for;
@@ -502,6 +506,8 @@ def test_a_restarted_controller_resumes_the_loop(ros_env, tmp_path):
         abs(repeated['/lead_command'] - replayed) <= 1, (replayed, repeated)
     assert 'a restarted publisher replays its history' in log
     _assert_equals_engine(bag)
+    faults.add('faults in the loop', 'p_controller killed and restarted mid-run', handled=1,
+               checked=3001 * len(TICK_TOPICS), lost=0)
 
 
 #: what test_bad_messages_in_a_running_graph publishes on every loop topic: (kind, the
@@ -527,10 +533,7 @@ def _bad_messages() -> list[tuple[str, Any]]:
                                                 effort=[1.0]))]
 
 
-@pytest.mark.xfail(strict=False, raises=subprocess.TimeoutExpired,
-                   reason='intermittent stall before the last tick under load, cause not '
-                   'found: docs/reliability.md, Known problem')
-def test_bad_messages_in_a_running_graph_are_dropped_and_counted(ros_env, tmp_path):
+def test_bad_messages_in_a_running_graph_are_dropped_and_counted(ros_env, tmp_path, faults):
     """Into a running graph (started by hand), a test node publishes on every loop input
     topic one message of each bad kind (nan, inf, empty and mismatched arrays, another
     joint's name, a stamp from the past and one from the far future) and a message of
@@ -607,6 +610,9 @@ def test_bad_messages_in_a_running_graph_are_dropped_and_counted(ros_env, tmp_pa
             assert got.get(topic, 0) == 5, (name, topic, got)
             assert got.get(f'{topic} (old tick)', 0) == 2, (name, topic, got)
     assert sent == 6 * 7
+    faults.add('bad input on topics', 'nan, inf, empty/mismatched arrays, wrong joint, past '
+               'and far-future stamps, another type', tried=sent + len(inputs),
+               handled=sent + len(inputs), checked=4001 * len(TICK_TOPICS), lost=0)
 
 
 def _foreign_plant(env: dict[str, str]) -> subprocess.Popen:
@@ -687,10 +693,10 @@ def test_lockstep_processes_are_pinned_by_affinity(affinity, start_runner, tmp_p
         else (every, every)
     for name, cpus in found.items():
         assert cpus == {side if name in ('step_reference', 'recorder') else relay}, name
-    # auto: each relay node's Fast DDS event thread runs at SCHED_IDLE, nothing else does
+    # pinning changes CPU sets only: no thread runs at SCHED_IDLE (Fast DDS's event
+    # threads starved there on a loaded machine and lockstep runs stalled)
     for name, threads in idle.items():
-        relay_node = affinity == 'auto' and name not in ('step_reference', 'recorder')
-        assert threads == (['dds.ev.0'] if relay_node else []), (name, threads)
+        assert threads == [], (name, threads)
     assert runner.returncode == 130
     assert not [pid for pid in children if alive(pid)]
 
@@ -787,7 +793,7 @@ def test_realtime_plant_reports_its_end_at_once(ros_env):
         rclpy.try_shutdown()
 
 
-def test_realtime_plant_applies_the_safe_state_without_commands(ros_env):
+def test_realtime_plant_applies_the_safe_state_without_commands(ros_env, faults):
     """Real time, command_timeout 0.1 s: while a command of 6 V arrives every 10 ms the
     drive applies it; when the commands stop, the plant applies 0 V (the safe state of a
     servo drive) within the timeout and two periods, reports it in its diagnostics (WARN,
@@ -848,6 +854,8 @@ def test_realtime_plant_applies_the_safe_state_without_commands(ros_env):
         back = {v.key: v.value for v in statuses[-1].values}
         assert statuses[-1].level == DiagnosticStatus.OK
         assert (back['safe_state'], back['safe_state_entries']) == ('0', '1')
+        faults.add('faults in the loop', 'real time: commands stop (watchdog, safe state 0 V)',
+                   handled=1)
     finally:
         release(executor, [plant, driver])
         rclpy.try_shutdown()
@@ -906,15 +914,14 @@ def test_a_released_graph_leaves_no_publisher_behind(ros_env):
 
 
 @pytest.mark.parametrize('apart, presets, duration', [
-    ('namespaces', ('friction', 'saturation'), '1.0'),
+    ('namespaces', ('friction', 'saturation', 'backlash'), '3.0'),
     ('domains', ('friction', 'saturation', 'backlash'), '3.0'),
 ])
-def test_graphs_at_once_neither_lose_nor_mix(apart, presets, duration, ros_env, tmp_path):
+def test_graphs_at_once_neither_lose_nor_mix(apart, presets, duration, ros_env, tmp_path,
+                                             faults):
     """Graphs of different presets run at the same time, under namespaces of one ROS
     domain or in domains of their own: each bag holds only its own graph's topics, every
-    tick once (mcap library, rosbags), and equals its engine run.  (Three namespaced
-    graphs of 3000 ticks in one domain stall now and then near the end: docs/reliability.md,
-    Known problem.)"""
+    tick once (mcap library, rosbags), and equals its engine run."""
     base = int(ros_env['ROS_DOMAIN_ID'])
     runs = {}
     ticks = round(float(duration) * 1000)
@@ -943,6 +950,8 @@ def test_graphs_at_once_neither_lose_nor_mix(apart, presets, duration, ros_env, 
             assert len(stamps[topic]) == ticks + 1, (preset, topic)
             assert_every_tick_once(stamps[topic], 1_000_000, topic)
         _assert_equals_engine(out)
+        faults.add('load', f'{len(presets)} graphs at once, {apart}, {ticks} ticks each',
+                   handled=1, checked=(ticks + 1) * len(TICK_TOPICS), lost=0)
 
 
 def _feed(node: list[str], env: dict[str, str], topic: str, output: str,
@@ -1091,7 +1100,7 @@ def test_every_node_runs_with_use_sim_time(node, ros_env, tmp_path):
 
     from servo_sim.core.cdr import encode_joint_state
     from servo_sim.nodes.recorder import stamp_of
-    from servo_sim.nodes.runtime import LOOP_QOS, raw_publish
+    from servo_sim.nodes.runtime import call_service, LOOP_QOS, raw_publish
 
     extra = ['-p', f'output:={tmp_path / "bag"}'] if node == 'recorder' else []
     clocks: list[int] = []
@@ -1099,14 +1108,13 @@ def test_every_node_runs_with_use_sim_time(node, ros_env, tmp_path):
                          ros_env, client='test_sim_time') as under:
         client_node, spinner, proc = under.client, under.spinner, under.proc
         client = client_node.create_client(GetParameters, f'/{node}/get_parameters')
-        future = None
         deadline = time.monotonic() + 30
-        while future is None or not future.done():
-            assert time.monotonic() < deadline and proc.poll() is None, 'no answer'
-            if future is None and client.service_is_ready():
-                future = client.call_async(GetParameters.Request(names=['use_sim_time']))
-            spinner.spin(future)
-        assert future.result().values[0].bool_value is True
+
+        def alive() -> None:
+            assert proc.poll() is None, f'{node} exited'
+        got = call_service(client, GetParameters.Request(names=['use_sim_time']),
+                           spin=spinner.spin, timeout=30, check=alive)
+        assert got.values[0].bool_value is True
         if node == 'plant':  # the test is the loop: it answers every tick with 0 V
             publish = raw_publish(client_node.create_publisher(JointState, 'drive_command',
                                                                LOOP_QOS))

@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 import os
 import subprocess
-import time
 from typing import Any
 
 import pytest
@@ -106,14 +105,13 @@ def _drawn(node: str) -> st.SearchStrategy[tuple[Param, Any]]:
 def _get(node: Any, spin: Any, target: str, name: str) -> Any:
     from rcl_interfaces.srv import GetParameters
     from rclpy.parameter import parameter_value_to_python
+
+    from servo_sim.nodes.runtime import call_service
     client = node.create_client(GetParameters, f'{target}/get_parameters')
     try:
-        future = client.call_async(GetParameters.Request(names=[name]))
-        deadline = time.monotonic() + 10.0
-        while not future.done():
-            assert time.monotonic() < deadline, f'{target} did not answer get_parameters'
-            spin()
-        return parameter_value_to_python(future.result().values[0])
+        got = call_service(client, GetParameters.Request(names=[name]), spin=spin,
+                           timeout=10.0)
+        return parameter_value_to_python(got.values[0])
     finally:
         node.destroy_client(client)
 
@@ -134,7 +132,8 @@ def _same(a: Any, b: Any) -> bool:
 
 
 @pytest.mark.parametrize('node', NODES)
-def test_invalid_values_at_run_time_are_refused_and_change_nothing(node, ros_env, tmp_path):
+def test_invalid_values_at_run_time_are_refused_and_change_nothing(
+        node, ros_env, tmp_path, faults):
     from servo_sim.cli.experiment import set_remote_parameter
     target = f'/{node}'
     with node_under_test([exe(node), '--ros-args', *_quiet(node, tmp_path)],
@@ -163,6 +162,7 @@ def test_invalid_values_at_run_time_are_refused_and_change_nothing(node, ros_env
             assert under.proc.poll() is None, f'{node} died after {param.name} = {value!r}'
         refused()
         assert len(tried) >= _EXAMPLES // 2
+        edges = 0
         for param in _settable(node):
             if param.read_only:
                 continue
@@ -171,8 +171,12 @@ def test_invalid_values_at_run_time_are_refused_and_change_nothing(node, ros_env
                                               clients=clients)
                 assert reason == '', (param.name, value, reason)
                 assert _same(_get(client, spin, target, param.name), value)
+                edges += 1
         assert under.proc.poll() is None
     assert under.proc.returncode == 0, under.stderr
+    faults.add('parameters', 'invalid values at run time (set_parameters)',
+               refused=len(tried))
+    faults.add('parameters', 'valid edge values at run time', accepted=edges)
 
 
 def _cli_text(value: Any) -> str:
@@ -184,7 +188,8 @@ def _cli_text(value: Any) -> str:
 
 @pytest.mark.parametrize('how', ['-p', '--params-file'])
 @pytest.mark.parametrize('node', NODES)
-def test_invalid_values_at_start_up_stop_the_node_with_one_line(node, how, ros_env, tmp_path):
+def test_invalid_values_at_start_up_stop_the_node_with_one_line(
+        node, how, ros_env, tmp_path, faults):
     @settings(max_examples=_STARTUP_EXAMPLES, deadline=None, derandomize=True,
               database=None, phases=_PHASES,
               suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
@@ -203,4 +208,7 @@ def test_invalid_values_at_start_up_stop_the_node_with_one_line(node, how, ros_e
         assert done.returncode == 2, (param.name, value, done.stderr)
         lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and param.name in lines[0], (param.name, value, lines)
+        tried.append(param.name)
+    tried: list[str] = []
     refused()
+    faults.add('parameters', f'invalid values at start-up ({how})', refused=len(tried))

@@ -321,7 +321,7 @@ def test_a_recorder_killed_before_any_message_keeps_its_topics(ros_env, tmp_path
         expected
 
 
-def test_sigkill_loses_at_most_the_open_chunk(ros_env, tmp_path, record_property):
+def test_sigkill_loses_at_most_the_open_chunk(ros_env, tmp_path, record_property, faults):
     """Kill once every message has arrived: the file holds all but < 100 (measured).
 
     The loop nodes stay alive (idle) after the last tick, so every sample reaches the
@@ -357,6 +357,8 @@ def test_sigkill_loses_at_most_the_open_chunk(ros_env, tmp_path, record_property
     print(f'SIGKILL after the run: {lost} of {sent} loop messages lost '
           f'(at most {lost_ticks} ticks on a topic)')
     assert 0 <= lost < DEFAULT_CHUNK_MESSAGES
+    faults.add('faults in the loop', 'recorder SIGKILLed (loses at most the open chunk)',
+               handled=1, checked=sent, lost=lost)
 
 
 def test_a_second_graph_is_reported_once_per_topic(ros_env, tmp_path):
@@ -641,7 +643,7 @@ def test_ready_waits_for_a_publisher_on_every_loop_topic(stop_after, clock_neede
         rclpy.try_shutdown()
 
 
-def test_an_existing_bag_is_never_replaced_by_a_recorder_by_hand(ros_env, tmp_path):
+def test_an_existing_bag_is_never_replaced_by_a_recorder_by_hand(ros_env, tmp_path, faults):
     """recorder -p output:=BAG on an earlier run: one line, exit 2, the bag as it was (the
     mcap library still reads every message); -p overwrite:=true replaces it and the files
     derived from the old run."""
@@ -672,3 +674,5 @@ def test_an_existing_bag_is_never_replaced_by_a_recorder_by_hand(ros_env, tmp_pa
     assert sorted(p.name for p in out.iterdir()) == ['metadata.yaml', 'run1_0.mcap']
     with BagReader(out) as reader:
         assert reader.message_count == 0
+    faults.add('no data lost by the tools', 'recorder by hand into an existing bag',
+               refused=1)
