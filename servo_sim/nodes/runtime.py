@@ -268,14 +268,20 @@ class DropCounts:
         self._pub.publish(DiagnosticArray(status=[status]))
 
 
+def _take(entity: Any, take: Callable[[Any], tuple]) -> tuple:
+    """``take(handle)`` under ``entity``'s handle; (None, None) once it is destroyed."""
+    try:
+        handle = entity.handle
+        with handle:
+            return take(handle)
+    except InvalidHandle:
+        return (None, None)
+
+
 def take_response(client: Any) -> bool:
     """Take one waiting response of ``client`` and complete its request's future, as the
     executor does for a response event; False if none waits (or the client is gone)."""
-    try:
-        with client.handle:
-            header, response = client.handle.take_response(client.srv_type.Response)
-    except InvalidHandle:
-        return False
+    header, response = _take(client, lambda h: h.take_response(client.srv_type.Response))
     if header is None:
         return False
     try:
@@ -290,11 +296,8 @@ def take_response(client: Any) -> bool:
 def take_request(service: Any) -> bool:
     """Take one waiting request of ``service``, answer it with the service's callback, as the
     executor does for a request event; False if none waits (or the service is gone)."""
-    try:
-        with service.handle:
-            request, header = service.handle.service_take_request(service.srv_type.Request)
-    except InvalidHandle:
-        return False
+    request, header = _take(service,
+                            lambda h: h.service_take_request(service.srv_type.Request))
     if header is None:
         return False
     service.send_response(service.callback(request, service.srv_type.Response()), header)
