@@ -376,9 +376,12 @@ def test_killed_node_fails_the_run_and_leaves_nothing(
         short = {topic: len(stamps[topic]) for topic in TICK_TOPICS
                  if len(stamps[topic]) < recorded - 1}
         assert not short, (recorded, short)
+    # lost: none where the bag was closed properly (asserted above); what a killed recorder
+    # loses is measured by test_sigkill_loses_at_most_the_open_chunk (here the loop runs on
+    # without it until the runner stops it, so ticks after the kill were never recordable)
     faults.add('faults in the loop', 'SIGKILL of one node mid-run (each of the 7)', handled=1,
                checked=sum(len(stamps[t]) for t in TICK_TOPICS),
-               lost=max(0, fault_tick + 1 - recorded) * len(TICK_TOPICS))
+               **({} if node == 'recorder' else {'lost': 0}))
 
 
 def test_a_full_disk_stops_the_recorder_with_one_line(small_disk, start_runner, faults):
