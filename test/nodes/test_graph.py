@@ -446,18 +446,20 @@ def test_a_directory_that_becomes_unwritable_keeps_the_recording(
 
 
 @contextmanager
-def _graph_by_hand(env: dict[str, str], bag: Path, duration: float
+def _graph_by_hand(env: dict[str, str], bag: Path, duration: float, *, hold_at_tick: int = 0
                    ) -> Iterator[tuple[dict[str, subprocess.Popen], Callable[[str], None]]]:
     """The linear preset's seven nodes started one by one as a user does (no runner; the
     plant starts by itself), recording into ``bag``; yields the processes and
     ``start(name)``, which starts a node (again).  Waits until the loop runs (the bag has
-    grown); every process is stopped at the end."""
+    grown); every process is stopped at the end.  ``hold_at_tick``: the plant holds that
+    tick until its ``hold_at_tick`` is set again."""
     from servo_sim.cli.experiment import run_config, write_run_file
     from servo_sim.presets import load
     _, config = load('linear')
     bag.mkdir()
     run = run_config(config, name='linear', out=bag, duration=duration)
     run['plant']['autostart'] = True
+    run['plant']['hold_at_tick'] = hold_at_tick
     params = write_run_file(run, name='linear')
     procs: dict[str, subprocess.Popen] = {}
 
@@ -542,21 +544,31 @@ def test_bad_messages_in_a_running_graph_are_dropped_and_counted(ros_env, tmp_pa
     joint's name, a stamp from the past and one from the far future) and a message of
     another type.  The loop goes on undisturbed: every tick once on every topic and
     theta_s equal to the engine's run; each node counts what it dropped in its diagnostics
-    (recorded in the bag)."""
+    (recorded in the bag).  The plant holds tick 3000 until the test has seen every count in
+    the live diagnostics, so the run cannot end before they are recorded."""
     import rclpy
     from rclpy.serialization import deserialize_message
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
-    from servo_sim.nodes.runtime import LOOP_QOS, make_executor, release, Spinner
+    from servo_sim.cli.experiment import set_remote_parameter
+    from servo_sim.nodes.runtime import LATEST_QOS, LOOP_QOS, make_executor, release, Spinner
     inputs = {'joint_states': ('encoder', 'step_reference'),
               'measured_joint_states': ('p_controller', 'friction_compensator'),
               'reference': ('p_controller',), 'controller_command': ('lead_compensator',),
               'lead_command': ('friction_compensator',), 'drive_command': ('plant',)}
     bag = tmp_path / 'bad'
     sent = 0
-    with _graph_by_hand(ros_env, bag, 4.0) as (procs, _):
+    live: dict[str, dict[str, int]] = {}
+
+    def on_diagnostics(msg: Any) -> None:
+        for status in msg.status:
+            counts = {v.key.removeprefix('dropped '): int(v.value) for v in status.values
+                      if v.key.startswith('dropped ')}
+            if counts:
+                live[status.name.split(':')[0]] = counts
+    with _graph_by_hand(ros_env, bag, 4.0, hold_at_tick=3000) as (procs, _):
         rclpy.init()
         other = rclpy.Context()   # a participant of its own: DDS allows one type per topic
         rclpy.init(context=other)
@@ -568,6 +580,8 @@ def test_bad_messages_in_a_running_graph_are_dropped_and_counted(ros_env, tmp_pa
         try:
             pubs = {t: node.create_publisher(JointState, t, LOOP_QOS) for t in inputs}
             others = {t: typed.create_publisher(String, t, LOOP_QOS) for t in inputs}
+            node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics,
+                                     LATEST_QOS)
             deadline = time.monotonic() + 30
             while any(p.get_subscription_count() < len(inputs[t]) for t, p in pubs.items()):
                 assert time.monotonic() < deadline, 'the graph never matched'
@@ -577,6 +591,16 @@ def test_bad_messages_in_a_running_graph_are_dropped_and_counted(ros_env, tmp_pa
                     pub.publish(msg)
                     sent += 1
                 others[topic].publish(String(data='not a joint state'))
+            # 7 bad messages per input topic of each node (the other type never reaches it)
+            expected = {n: 7 * sum(n in ns for ns in inputs.values())
+                        for ns in inputs.values() for n in ns}
+            deadline = time.monotonic() + 60
+            while any(sum(live.get(n, {}).values()) < total for n, total in expected.items()):
+                assert time.monotonic() < deadline, f'counts never complete: {live}'
+                spinner.spin()
+            reason = set_remote_parameter(node, '/plant', 'hold_at_tick', 0, spin=spinner.spin,
+                                          timeout=30)
+            assert reason == '', reason
             _, log = procs['recorder'].communicate(timeout=120)
         finally:
             release(executor, [node])
