@@ -1,7 +1,7 @@
 """BagReader: foreign bags, unfinished files, and one-line BagErrors for broken input."""
 import os
 
-from conftest import TICKS, write_sample_bag
+from bag_support import TICKS, write_sample_bag
 from mcap.reader import make_reader
 from mcap.writer import Writer as McapWriter
 from mcap_ros2.writer import Writer as Ros2Writer

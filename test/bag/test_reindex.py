@@ -5,7 +5,7 @@ import signal
 import subprocess
 import sys
 
-from conftest import CUSTOM, write_sample_bag
+from bag_support import CUSTOM, write_sample_bag
 from mcap.reader import make_reader
 import pytest
 from rosbags.rosbag2 import Reader as RosbagsReader

@@ -1,7 +1,7 @@
 """BagWriter: bags readable by servo_sim, rosbags and mcap(+mcap_ros2); format details."""
 import math
 
-from conftest import CONFIG, CUSTOM, joint_values, JOINT, TICKS, TS_NS, write_sample_bag
+from bag_support import CONFIG, CUSTOM, joint_values, JOINT, TICKS, TS_NS, write_sample_bag
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import pytest
