@@ -204,10 +204,9 @@ def pin_process(pid: int, cpus: Collection[int]) -> None:
 def pin_processes(pids: Mapping[str, int], plan: Mapping[str, Collection[int]]) -> None:
     """:func:`pin_process` every process of ``pids`` (name -> pid) that ``plan`` names.
 
-    Only the CPU set changes: the threads keep their scheduling policy.  (Running the
-    middleware's timed-event threads, ``dds.ev.N``, at SCHED_IDLE saved nothing measurable
-    and, on a loaded machine, starved Fast DDS's heartbeats and repairs for seconds: lockstep
-    runs stalled.)
+    Only the CPU set changes: the threads keep their scheduling policy.  The middleware's
+    timed-event threads (``dds.ev.N``: heartbeats, repairs of lost samples) must not be
+    starved: a lockstep run waits for every repair.
     """
     for name, cpus in plan.items():
         if name in pids:

@@ -132,7 +132,8 @@ class BlockNode(Node):
                 LOOP_QOS, raw=True)
             for topic in self.inputs]
         self.dropped = DropCounts(self, 'inputs')
-        self.unannounced = Unannounced(self, self.subscriptions_)
+        self.received = 0   # input messages so far (Unannounced's sign of activity)
+        self.unannounced = Unannounced(self, self.subscriptions_, lambda: self.received)
 
     def _set(self, name: str, value: Any) -> None:
         self.block.set(name, value)
@@ -147,6 +148,7 @@ class BlockNode(Node):
                     data: bytes) -> None:
         """One input message: ``decode`` is the subscription's decoder (it refuses nan and
         inf)."""
+        self.received += 1
         try:
             msg = decode(data)
             ready = self.ticks.put(topic, msg.stamp_ns, msg)

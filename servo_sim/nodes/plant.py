@@ -111,7 +111,9 @@ class PlantNode(Node):
         self.start_srv = self.create_service(Trigger, '~/start', self._on_start)
         self.dropped = DropCounts(self, 'servo loop', publish=False)  # in our diagnostics
         self._dropped_reported = 0
-        self.unannounced = Unannounced(self, [self.command_sub])
+        # activity: a tick advanced (lockstep) or a command taken (real time)
+        self.unannounced = Unannounced(self, [self.command_sub],
+                                       lambda: (self.k, self._command_at))
         self.timer = steady_timer(self, _HOUSEKEEPING_S, self._housekeeping)
         self.add_post_set_parameters_callback(self._after_set)
         how = ('once drive_command has a publisher and joint_states a subscriber, or on '

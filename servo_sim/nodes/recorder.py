@@ -147,7 +147,7 @@ class RecorderNode(Node):
                 self._need_publisher.add(channel)
         for topic, msg_type, type_name, qos in EVENT_TOPICS:
             self._subscribe(topic, msg_type, type_name, qos, loop=False)
-        self.unannounced = Unannounced(self, self._subs_by_channel.values())
+        self.unannounced = Unannounced(self, self._subs_by_channel.values(), self._loop_total)
         self.writer.flush()  # the topics reach the file now: a recorder killed early keeps them
         ready_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)

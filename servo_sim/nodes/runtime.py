@@ -313,30 +313,23 @@ class Unannounced:
     lockstep stall, the plant waiting for a ``drive_command`` that the recorder of the same
     graph had received, and as a parameter service that never answers.  In lockstep
     nothing else arrives until that message is used, so nothing would ever take it.  Once
-    ``idle_s`` [s] have passed with no callback on any of ``subscriptions``, this takes what
-    waits in them and hands it to the subscription's own callback, in the reader's order,
+    ``idle_s`` [s] have passed with ``activity()`` unchanged (the node's own count of what it
+    received or did: no wrapper in the per-message path), this takes what waits in
+    ``subscriptions`` and hands it to the subscription's own callback, in the reader's order,
     and answers the requests and completes the responses that wait for the node's services
     and clients.  ``taken`` counts them per topic or service (a WARN line for each poll that
     found some).
     """
 
-    def __init__(self, node: Node, subscriptions: Iterable[Any], *,
-                 idle_s: float = 0.05) -> None:
+    def __init__(self, node: Node, subscriptions: Iterable[Any], activity: Callable[[], Any],
+                 *, idle_s: float = 0.05) -> None:
         self._node = node
         self._subs = list(subscriptions)
+        self._activity = activity
         self.taken: dict[str, int] = {}
-        self._calls = 0
-        self._calls_at_poll = -1
+        self._seen: Any = object()   # activity() at the last poll (never equal at first)
         self._idle_s = idle_s
-        for sub in self._subs:
-            sub.callback = self._counting(sub.callback)
         self._timer = steady_timer(node, idle_s, self._poll)
-
-    def _counting(self, callback: Callable[[Any], Any]) -> Callable[[Any], Any]:
-        def counted(message: Any) -> Any:
-            self._calls += 1
-            return callback(message)
-        return counted
 
     @property
     def total(self) -> int:
@@ -344,8 +337,9 @@ class Unannounced:
         return sum(self.taken.values())
 
     def _poll(self) -> None:
-        idle = self._calls == self._calls_at_poll
-        self._calls_at_poll = self._calls
+        seen = self._activity()
+        idle = seen == self._seen
+        self._seen = seen
         if not idle:
             return
         for sub in self._subs:

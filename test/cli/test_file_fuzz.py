@@ -132,13 +132,13 @@ def _other_type(bag: Path) -> None:
         writer.finish()
 
 
-def _bomb() -> str:
-    """Billion laughs: 9**10 strings once every alias is expanded."""
-    lines = ['rosbag2_bagfile_information:',
-             '  a0: &a0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+def _bomb(indent: str) -> str:
+    """Billion laughs, as mapping entries at ``indent``: 9**10 items once every alias is
+    expanded."""
+    lines = [f'{indent}a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1]']
     for k in range(1, 10):
-        lines.append(f'  a{k}: &a{k} [' + ', '.join([f'*a{k - 1}'] * 9) + ']')
-    return '\n'.join(lines) + '\n  version: 9\n'
+        lines.append(f'{indent}a{k}: &a{k} [' + ', '.join([f'*a{k - 1}'] * 9) + ']')
+    return '\n'.join(lines) + '\n'
 
 
 def corruptions(size_hint: int = 200_000) -> list[tuple[str, Callable[[Path], None]]]:
@@ -156,7 +156,8 @@ def corruptions(size_hint: int = 200_000) -> list[tuple[str, Callable[[Path], No
         ('metadata.yaml not YAML', _metadata('rosbag2_bagfile_information: [: : {\n')),
         ('metadata.yaml a list', _metadata('- 1\n- 2\n')),
         ('metadata.yaml empty', _metadata('')),
-        ('metadata.yaml YAML bomb', _metadata(_bomb())),
+        ('metadata.yaml YAML bomb', _metadata('rosbag2_bagfile_information:\n'
+                                              + _bomb('  ') + '  version: 9\n')),
         ('metadata.yaml names a missing file', lambda bag: (bag / 'metadata.yaml').write_text(
             (bag / 'metadata.yaml').read_text().replace(_mcap(bag).name, 'gone_0.mcap'))),
         ('metadata.yaml version 99', lambda bag: (bag / 'metadata.yaml').write_text(
@@ -263,9 +264,7 @@ PARAM_FILES = [
     ('unclosed quote', 'plant:\n  ros__parameters:\n    gear_ratio: "100\n', 4,
      'not valid YAML', True),
     ('tab indentation', 'plant:\n\tros__parameters:\n', 2, 'not valid YAML', True),
-    ('YAML bomb', 'plant:\n  ros__parameters:\n    a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1]\n'
-     + ''.join(f'    a{k}: &a{k} [' + ', '.join([f'*a{k - 1}'] * 9) + ']\n'
-               for k in range(1, 10)), 4, 'aliases', True),
+    ('YAML bomb', 'plant:\n  ros__parameters:\n' + _bomb('    '), 4, 'aliases', True),
     ('mixed sequence', 'plant:\n  ros__parameters:\n    a: [1, "x"]\n', 3, 'same type', True),
     ('no value', 'plant:\n  ros__parameters:\n    gear_ratio:\n', 3, 'no value', True),
     ('huge, bad last line', _huge('gear_ratio: [1, 2]'), 20_003, "'plant.gear_ratio'", False),

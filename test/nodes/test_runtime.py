@@ -96,7 +96,7 @@ def test_messages_left_without_an_event_are_taken_in_order_once_idle(ros_env):
     spinner = Spinner(executor, node, 0.01)
     got: list[bytes] = []
     reader = _Reader([], got)
-    guard = Unannounced(node, [reader], idle_s=0.02)
+    guard = Unannounced(node, [reader], lambda: len(got), idle_s=0.02)
     busy = [True]
 
     def deliver() -> None:   # an event-driven callback every 5 ms: never idle
