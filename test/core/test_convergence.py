@@ -220,6 +220,24 @@ HARD_CASES = {
          'friction_compensator': {'enabled': True, 'adaptation_gain': 6.632,
                                   'inertia': 9.091e-06, 'torque_estimate': 'back_emf_corrected',
                                   'velocity_deadband': 0.01}}), 0.5),
+    # LuGre creeping in the Stribeck regime (|omega| ~ 1e-4 rad/s << omega_sk) for 0.1 s
+    # before it breaks away; presliding at sqrt(lambda_0/J) = 1.1e5 rad/s against a 1 kHz
+    # tick. Friction falls with speed there, so a speed error grows and moves the breakaway
+    # while theta_m hardly shows it: 2.3e-5 rad while the error control watched theta_m
+    # alone (it now also watches omega_m in the Stribeck regime)
+    'stribeck_creep_breakaway': (_hard(
+        {'rate_hz': 1000.0, 'armature_resistance': 2.236, 'torque_constant': 0.05843,
+         'back_emf_constant': 0.05985, 'gear_ratio': 144.8},
+        {'armature_inductance': 0.001935, 'rotor_inertia': 9.74e-06, 'load_inertia': 0.4988,
+         'rotor_damping': 1.511e-05, 'load_damping': 0.04788, 'initial_position': -0.1212,
+         'saturation.enabled': True, 'saturation.voltage_limit': 21.5,
+         'friction.model': 'lugre', 'friction.coulomb': 0.1945, 'friction.viscous': 0.0,
+         'friction.stribeck': 0.1222, 'friction.stribeck_velocity': 0.1543,
+         'friction.bristle_stiffness': 384700.0, 'friction.bristle_damping': 6.144},
+        {'step_reference': {'amplitude': -1.126, 'step_time': 0.0}, 'p_controller': {'kp': 2.2},
+         'friction_compensator': {'enabled': True, 'adaptation_gain': 3.773,
+                                  'inertia': 4.023e-05, 'torque_estimate': 'back_emf_corrected',
+                                  'velocity_deadband': 0.0}}), 0.3),
     # LuGre (lambda_0 7.8e5) + current limit + backlash at 2 kHz: LSODA crawls, the
     # reference hands segments to Radau
     'stiff_lugre_current_limit': (_hard(
@@ -269,27 +287,6 @@ def test_current_limit_located_inside_the_substep(substeps):
     err, _, ref, _ = engine_vs_reference(overrides, 0.5)
     assert ref.limited_ticks > 100   # the limit is engaged for a good part of the run
     assert err <= BOUND, f'max |dtheta_s| = {err:.3e} rad at {substeps} sub-step(s)'
-
-
-@pytest.mark.xfail(strict=True, reason='known limit: LuGre breakaway with a presliding '
-                   'frequency far above the tick (sqrt(lambda_0/J) = 1.1e5 rad/s at 1 kHz) '
-                   'is off by ~2e-5 rad (docs/model.md, "Known limit")')
-def test_known_limit_stiff_presliding_breakaway():
-    overrides = _hard(
-        {'rate_hz': 1000.0, 'armature_resistance': 2.236, 'torque_constant': 0.05843,
-         'back_emf_constant': 0.05985, 'gear_ratio': 144.8},
-        {'armature_inductance': 0.001935, 'rotor_inertia': 9.74e-06, 'load_inertia': 0.4988,
-         'rotor_damping': 1.511e-05, 'load_damping': 0.04788, 'initial_position': -0.1212,
-         'saturation.enabled': True, 'saturation.voltage_limit': 21.5,
-         'friction.model': 'lugre', 'friction.coulomb': 0.1945, 'friction.viscous': 0.0,
-         'friction.stribeck': 0.1222, 'friction.stribeck_velocity': 0.1543,
-         'friction.bristle_stiffness': 384700.0, 'friction.bristle_damping': 6.144},
-        {'step_reference': {'amplitude': -1.126, 'step_time': 0.0}, 'p_controller': {'kp': 2.2},
-         'friction_compensator': {'enabled': True, 'adaptation_gain': 3.773,
-                                  'inertia': 4.023e-05, 'torque_estimate': 'back_emf_corrected',
-                                  'velocity_deadband': 0.0}})
-    err, _, _, _ = engine_vs_reference(overrides, 0.3)
-    assert err <= BOUND, f'max |dtheta_s| = {err:.3e} rad'
 
 
 def test_reference_equals_python_control_on_the_linear_plant():
