@@ -759,8 +759,12 @@ class Plant:
                 abs(full[2] - half[2]) < _TOL_THETA
                 and (abs(full[1] - half[1]) < _TOL_OMEGA
                      or min(abs(x[1]), abs(half[1])) > step[12])):
+            z = (4.0 * half[3] - full[3]) / 3.0
+            zmax = (step[10] + step[11]) / step[8]
+            if abs(z) > zmax:   # the extrapolation too stays inside the LuGre bound
+                z = zmax if z > 0.0 else -zmax
             return ((4.0 * half[0] - full[0]) / 3.0, (4.0 * half[1] - full[1]) / 3.0,
-                    (4.0 * half[2] - full[2]) / 3.0, (4.0 * half[3] - full[3]) / 3.0)
+                    (4.0 * half[2] - full[2]) / 3.0, z)
         mid = self._refine(x, u, m_r, levels, depth + 1, limited, first)
         return self._refine(mid, u, m_r, levels, depth + 1, limited)
 
@@ -772,6 +776,7 @@ class Plant:
         i0, w0, th0, z0 = x
         (h, jh, q, d1, d2, lam0_h, km, ke, lam0, lam1, a0, a1, wsk, inductive, fp_tol,
          slow2) = step
+        zmax = (a0 + a1) / lam0
         if limited:
             p2 = jh * w0 - m_r + km * i0
         else:
@@ -803,6 +808,10 @@ class Plant:
             wm = ((p2 - lam0 * z0 * phi - lam1 * z0 * (e - 1.0) / h)
                   / (d2 + lam0_h * psi + lam1 * phi))
         z1 = h * phi * wm + z0 * e
+        if abs(z1) > zmax:
+            # the rate frozen at the previous iterate can carry z past the LuGre bound
+            # |z| <= (alpha_0 + alpha_1) / lambda_0 that the exact flow never leaves
+            z1 = zmax if z1 > 0.0 else -zmax
         if limited:
             return i0, 2.0 * wm - w0, th0 + h * wm, z1
         im = (p1 - ke * wm) / d1

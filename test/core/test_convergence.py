@@ -289,6 +289,59 @@ def test_current_limit_located_inside_the_substep(substeps):
     assert err <= BOUND, f'max |dtheta_s| = {err:.3e} rad at {substeps} sub-step(s)'
 
 
+@pytest.mark.xfail(strict=True, reason='known limit: a marginal LuGre breakaway, the drive '
+                   'torque creeping through alpha_0 + alpha_1 on a Stribeck curve, breaks away '
+                   'a few ticks late: ~1e-5 rad (docs/model.md, "Known limit")')
+def test_known_limit_marginal_breakaway():
+    """Found by a 150-draw exploration (3.2e-2 rad over 1.1 s before the bristle
+    deflection was kept inside its bound, 8.1e-5 after): K_m i ramps through
+    g(0) = alpha_0 + alpha_1 = 1.4e-3 N*m at 0.15 A; the creep that follows grows
+    exponentially (friction falls with speed), and the engine's starts late."""
+    overrides = _hard(
+        {'rate_hz': 2000.0, 'armature_resistance': 0.5804, 'torque_constant': 0.01,
+         'back_emf_constant': 0.01021, 'gear_ratio': 24.0},
+        {'armature_inductance': 0.00141, 'rotor_inertia': 1e-06, 'load_inertia': 3.473e-05,
+         'rotor_damping': 1.183e-05, 'load_damping': 0.0, 'load_torque': 1.901e-06,
+         'initial_position': -0.2896,
+         'saturation.enabled': True, 'saturation.voltage_limit': 15.92,
+         'saturation.current_limit': 19.01, 'friction.model': 'lugre',
+         'friction.coulomb': 0.0009506, 'friction.viscous': 5.048e-05,
+         'backlash.enabled': True, 'backlash.half_width': 0.000957, 'dead_zone.enabled': True,
+         'dead_zone.half_width': 0.6344, 'friction.stribeck': 0.0004575,
+         'friction.stribeck_velocity': 1.0, 'friction.bristle_stiffness': 332100.0,
+         'friction.bristle_damping': 2.208},
+        {'encoder': {'counts_per_revolution': 4096},
+         'step_reference': {'amplitude': 0.3795, 'step_time': 0.0}, 'p_controller': {'kp': 2.0},
+         'lead_compensator': {'enabled': True, 't2': 0.005685, 't1': 0.02764}})
+    err, _, _, _ = engine_vs_reference(overrides, 0.4)
+    assert err <= BOUND, f'max |dtheta_s| = {err:.3e} rad'
+
+
+def test_bristle_deflection_stays_inside_its_bound():
+    """The exact LuGre flow keeps |z| <= (alpha_0 + alpha_1) / lambda_0; so does the plant on
+    the draw that first left it (by 5e-4 of the bound at tick 635)."""
+    from servo_sim.core.plant import Plant
+    overrides = {'/**': {'rate_hz': 2000.0, 'armature_resistance': 0.5804,
+                         'torque_constant': 0.01, 'back_emf_constant': 0.01021,
+                         'gear_ratio': 24.0},
+                 'plant': {'armature_inductance': 0.00141, 'rotor_inertia': 1e-06,
+                           'load_inertia': 3.473e-05, 'friction.model': 'lugre',
+                           'friction.coulomb': 0.0009506, 'friction.stribeck': 0.0004575,
+                           'friction.stribeck_velocity': 1.0,
+                           'friction.bristle_stiffness': 332100.0,
+                           'friction.bristle_damping': 2.208}}
+    params = build_config(overrides)['plant']
+    bound = (params['friction.coulomb'] + params['friction.stribeck']) / 332100.0
+    plant = Plant(params)
+    # the drive torque K_m i ramps slowly through the breakaway level: creep at the bound
+    worst = 0.0
+    for k in range(1500):
+        plant.advance(0.0815 + 1e-6 * k)
+        worst = max(worst, abs(plant.z))
+    assert worst <= bound
+    assert worst > 0.999 * bound   # it did reach the bound (the case is not vacuous)
+
+
 def test_reference_equals_python_control_on_the_linear_plant():
     """The reference itself, against python-control's input_output_response of the same
     right-hand side on a plant without hybrid parts (no events: both integrate the same
