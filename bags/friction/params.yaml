@@ -37,7 +37,6 @@
     duration: 5.0
     autostart: false
     stall_timeout: 5.0
-    command_timeout: 0.1
     hold_at_tick: 0
     use_sim_time: false
 /**/encoder:

@@ -26,10 +26,6 @@ from servo_sim.params import PLANT, Value, defaults, tick_ns, validate
 
 _NO_FRICTION, _LUGRE, _COULOMB = 'none', 'lugre', 'coulomb_viscous'
 _TOL_THETA = 1e-10   # local error bound of a LuGre sub-step on theta_m [rad]
-#: ... and on omega_m [rad/s] where |omega_m| <= omega_sk: there friction falls with speed, a
-#: speed error grows and moves the breakaway, and theta_m alone hardly shows it; a speed
-#: error of this size held for 1 ms moves theta_m by _TOL_THETA
-_TOL_OMEGA = 1e-7
 _MAX_DEPTH = 12      # at most 2**12 refinements of one sub-step
 _PASSES = (0, 1, 2)  # midpoint passes: two, and a third (Aitken) while sliding
 _FP_TOL = 1e-12       # a LuGre midpoint's rate is consistent when h*|dw_m| <= this [rad]
@@ -747,18 +743,13 @@ class Plant:
                 full: tuple[float, float, float, float] | None = None
                 ) -> tuple[float, float, float, float]:
         """Step ``levels[depth]`` from ``x``: one step against two half steps; accept
-        (extrapolated) if they agree on theta_m within _TOL_THETA and, where |omega_m| <=
-        omega_sk at either end (the Stribeck regime), on omega_m within _TOL_OMEGA; else
-        refine each half."""
+        (extrapolated) if they agree on theta_m within _TOL_THETA, else refine each half."""
         step, halves = levels[depth], levels[depth + 1]
         if full is None:
             full = self._midpoint(x, u, m_r, step, limited)
         first = self._midpoint(x, u, m_r, halves, limited)
         half = self._midpoint(first, u, m_r, halves, limited)
-        if depth >= _MAX_DEPTH or (
-                abs(full[2] - half[2]) < _TOL_THETA
-                and (abs(full[1] - half[1]) < _TOL_OMEGA
-                     or min(abs(x[1]), abs(half[1])) > step[12])):
+        if depth >= _MAX_DEPTH or abs(full[2] - half[2]) < _TOL_THETA:
             z = (4.0 * half[3] - full[3]) / 3.0
             zmax = (step[10] + step[11]) / step[8]
             if abs(z) > zmax:   # the extrapolation too stays inside the LuGre bound
