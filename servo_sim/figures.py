@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import math
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -114,11 +115,17 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
-def response_figure(trace: Trace, info: StepInfo, *, name: str, path: Path) -> Path:
-    """One experiment: reference and theta_s overlaid, metrics in a text box."""
+def response_figure(trace: Trace, info: StepInfo, *, name: str, path: Path,
+                    note: str = '', warn: bool = False) -> Path:
+    """One experiment: reference and theta_s overlaid, metrics in a text box; ``note`` (the
+    real-time verdict) under the plot, in red when ``warn``."""
     fig, (ax,) = _figure(1)
     _axes_response(ax, [Curve(trace, r'response $\theta_s$')],
                    title=f'{name}: step response', info=info)
+    if note:
+        fig.text(0.01, 0.005, textwrap.fill(note, 110), fontsize='x-small', va='bottom',
+                 ha='left', color='tab:red' if warn else 'black')
+        fig.get_layout_engine().set(rect=(0, 0.08, 1, 0.92))
     return _save(fig, path)
 
 

@@ -287,6 +287,22 @@ _PLANT = (
     _f('command_timeout', 0.1, 's', 'Real time: when no drive_command has arrived for this '
        'wall time, apply the safe state of a servo drive (0 V) and report it in the '
        'diagnostics (WARN) until commands come again; 0: never.', low=0.0),
+    Param('realtime.max_late_fraction', float, 0.01, '1', 'Real time held (the verdict '
+          'in the diagnostics, the bag and the runner\'s exit code) allows at most this '
+          'fraction of periods started more than one period late, of periods longer than '
+          'realtime.max_period and of ticks answered later than realtime.max_latency.',
+          low=0.0, high=1.0, high_open=True, read_only=True),
+    _f('realtime.max_period', 2.0, 'tick', 'Real time held: the period between two starts '
+       'of the plant\'s deadline loop, but for realtime.max_late_fraction of them.', low=0.0,
+       low_open=True, read_only=True),
+    _f('realtime.max_latency', 1.0, 'tick', 'Real time held: the loop latency (publishing a '
+       'tick to receiving its drive_command), but for realtime.max_late_fraction of the '
+       'ticks; a tick never answered counts as late.', low=0.0, low_open=True,
+       read_only=True),
+    Param('realtime.priority', int, 0, '1', 'Real time: run the plant\'s deadline loop '
+          'thread at this SCHED_FIFO priority (1-99; needs CAP_SYS_NICE or an rtprio limit, '
+          'else a warning and normal priority); 0: normal scheduling.', low=0, high=99,
+          read_only=True),
     Param('hold_at_tick', int, 0, 'tick', 'Lockstep: after advancing to this tick, keep it '
           'unpublished (the loop waits) until this parameter is set again, so that '
           'parameters set meanwhile, on any node, apply exactly from this tick '

@@ -1,5 +1,6 @@
 """Parameter schema (servo_sim.params) against SPEC §3's table, validation and file loading."""
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -454,7 +455,8 @@ def test_doubles_are_shown_as_doubles_and_units_readably():
     assert specs['rotor_inertia'].shown_default == '1.42e-05'
     text = P.help_text('plant')
     assert 'gear_ratio (double, default 100.0 dimensionless;' in text
-    assert ' 1;' not in text and ' 1)' not in text
+    # no unit shown as a bare '1' after a default ('[0, 1)' is a range, not a unit)
+    assert not re.search(r'default [-+.\deE]+ 1[;)]', text), text
 
 
 def test_closed_ranges_are_those_with_two_finite_inclusive_bounds():
@@ -462,5 +464,5 @@ def test_closed_ranges_are_those_with_two_finite_inclusive_bounds():
               for p in specs if p.closed_range}
     assert ranges == {(n, 'rate_hz'): (1.0, 100000.0) for n in P.SCHEMA
                       if n not in ('experiment', 'recorder')} | {
-        ('plant', 'substeps'): (1, 10000),
+        ('plant', 'substeps'): (1, 10000), ('plant', 'realtime.priority'): (0, 99),
         ('encoder', 'counts_per_revolution'): (0, 2 ** 31 - 1)}

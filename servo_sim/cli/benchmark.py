@@ -634,14 +634,16 @@ def _diagnostics(bag: Path) -> dict[str, float]:
 
 
 def _realtime_run(config: Config, preset: str, duration: float, domains: Domains,
-                  workdir: Path) -> dict[str, Any]:
-    """The last plant diagnostics of a real-time run; a bag whose diagnostics hold no
-    latency is kept for a look (its path under ``kept_bag``)."""
+                  workdir: Path, *, single_process: bool = False) -> dict[str, Any]:
+    """The last plant diagnostics of a real-time run and its verdict (``verdict``: see
+    :mod:`servo_sim.core.realtime`); a bag whose diagnostics hold no latency is kept for a
+    look (its path under ``kept_bag``)."""
     from servo_sim.cli.experiment import Runner
     with domains.fresh() as (domain, namespace):
         out = workdir / f'realtime_{domain}'
-        Runner(name=preset, config=config, out=out, duration=duration, mode='realtime',
-               namespace=namespace, progress=False, drain_timeout=DRAIN_TIMEOUT_S).run()
+        result = Runner(name=preset, config=config, out=out, duration=duration,
+                        mode='realtime', namespace=namespace, progress=False,
+                        single_process=single_process, drain_timeout=DRAIN_TIMEOUT_S).run()
     values: dict[str, Any] = dict(_diagnostics(out))
     if values and 'latency_p50_us' not in values:
         kept = Path(tempfile.mkdtemp(prefix='servo_bench_rt_no_latency_')) / out.name
@@ -650,64 +652,79 @@ def _realtime_run(config: Config, preset: str, duration: float, domains: Domains
     shutil.rmtree(out, ignore_errors=True)
     if not values:
         raise RuntimeError('no plant diagnostics in the real-time bag')
+    if result.realtime is not None:
+        values['verdict'] = result.realtime.to_dict()
     return values
+
+
+#: (JSON key, row label, runner keyword arguments) of the real-time graph runs
+REALTIME_PLACEMENTS = (('graph', 'separate processes', {}),
+                       ('graph_single_process', '--single-process', {'single_process': True}))
 
 
 def bench_realtime(report: Report, settings: Settings, config: Config, preset: str,
                    domains: Domains) -> None:
-    """Section 3: real-time mode at the preset's rate vs a sleep loop and an rcl timer."""
+    """Section 3: real-time mode at the preset's rate, separate processes and one process,
+    against a sleep loop and an rcl timer measured in the same run."""
     rate = config[PLANT]['rate_hz']
     period = tick_ns(rate)
     duration = settings.realtime_duration
-    out = report.section('realtime', f'3. Real-time mode at {rate:g} Hz ({preset}, separate '
-                         f'processes, {duration:g} s)')
-    workdir = Path(tempfile.mkdtemp(prefix='servo_bench_rt_'))
-    try:
-        try:
-            graph = _retry('realtime run', lambda: _realtime_run(
-                config, preset, duration, domains, workdir))
-        except Exception as err:
-            graph = {}
-            report.failed('experiment --mode realtime', err)
-            out['error'] = str(err)
-    finally:
-        shutil.rmtree(workdir, ignore_errors=True)
+    out = report.section('realtime', f'3. Real-time mode at {rate:g} Hz ({preset}, '
+                         f'{duration:g} s each)')
     sleep = deadline_loop(period, duration)
     timer = rcl_timer(period, duration, domains)
-    out.update(graph=graph, sleep_loop=sleep, rcl_timer=timer)
-    if graph and 'latency_p50_us' not in graph:
-        report.note('no loop latency: no drive_command for a published tick came back to the '
-                    f'plant before its last diagnostics; the bag is kept: {graph.get("kept_bag")}')
-    if graph:
+    out.update(sleep_loop=sleep, rcl_timer=timer)
+    sleep_p99_ticks = sleep['period_p99_us'] * 1e3 / period
+    for key, label, kwargs in REALTIME_PLACEMENTS:
+        workdir = Path(tempfile.mkdtemp(prefix='servo_bench_rt_'))
+        try:
+            graph = _retry(f'realtime run ({label})', lambda: _realtime_run(
+                config, preset, duration, domains, workdir, **kwargs))
+        except Exception as err:
+            graph = {}
+            report.failed(f'{label}: experiment --mode realtime', err)
+            out[f'{key}_error'] = str(err)
+        finally:
+            shutil.rmtree(workdir, ignore_errors=True)
+        out[key] = graph
+        if not graph:
+            continue
+        if 'latency_p50_us' not in graph:
+            report.note(f'{label}: no loop latency: no drive_command for a published tick '
+                        f'came back before the plant\'s last diagnostics; the bag is kept: '
+                        f'{graph.get("kept_bag")}')
         ticks = graph.get('tick', float('nan'))
         misses = graph.get('deadline_misses', float('nan'))
-        rate_g = misses / ticks if ticks else float('nan')
-        graph['miss_rate'] = rate_g
-        report.row('deadline misses (> 1 period late)',
+        graph['miss_rate'] = rate_g = misses / ticks if ticks else float('nan')
+        ratio = rate_g / sleep['miss_rate'] if sleep['miss_rate'] else float('inf')
+        report.row(f'{label}: deadline misses (> 1 period late)',
                    f'{misses:.0f}/{ticks:.0f} = {100 * rate_g:.2f} %',
-                   f'sleep loop {100 * sleep["miss_rate"]:.2f} %', '',
-                   f'rcl timer: {timer["skipped"]} of {timer["expected"]} periods skipped '
-                   f'({100 * timer["skipped_rate"]:.2f} %)')
-        for key, what in (('period', 'period'), ('latency', 'loop latency (publish -> cmd)')):
-            for q in ('p50', 'p99'):
-                value = graph.get(f'{key}_{q}_us', float('nan'))
-                if key == 'period':
-                    base = (f'sleep {_num(sleep[f"period_{q}_us"])} / timer '
-                            f'{_num(timer[f"period_{q}_us"])}')
-                else:
-                    base = f'sleep lateness {_num(sleep[f"lateness_{q}_us"])}'
-                report.row(f'{what} {q}', f'{_num(value)} us', base)
-        report.note(f'plant diagnostics cover ticks 0..{ticks:.0f} (last diagnostics in the '
-                    f'bag, published 1/s); a miss = a period starting > 1 period late '
-                    f'(caught up, not skipped)')
-    else:
-        report.row('sleep loop: deadline misses', f'{100 * sleep["miss_rate"]:.2f} %')
+                   f'sleep loop {100 * sleep["miss_rate"]:.2f} %',
+                   f'{ratio:.1f}x' if math.isfinite(ratio) else ('-' if not rate_g else 'inf'),
+                   'goal <= 2x the sleep loop')
+        verdict = graph.get('verdict')
+        if verdict:
+            report.row(f'{label}: period p99', f'{verdict["period_p99"]:.2f} ticks',
+                       f'sleep loop {sleep_p99_ticks:.2f} ticks', '',
+                       f'limit {verdict["limits"]["period_ticks"]:g}')
+            report.row(f'{label}: loop latency p99 (publish -> cmd)',
+                       f'{_num(verdict["latency_p99"])} ticks', '', '',
+                       f'limit {verdict["limits"]["latency_ticks"]:g} (goal)')
+            report.row(f'{label}: real time held', 'yes' if verdict['held'] else 'NO', '', '',
+                       '; '.join(verdict['reasons']))
+        for what in ('period', 'latency'):
+            report.note(f'{label}: {what} p50/p99/max {_num(graph.get(f"{what}_p50_us"))}/'
+                        f'{_num(graph.get(f"{what}_p99_us"))}/'
+                        f'{_num(graph.get(f"{what}_max_us"))} us (last 5,000 ticks)')
+    report.note('a miss = a period starting > 1 period late (caught up, not skipped); the '
+                'verdict and its p99s cover the whole run (servo_sim.core.realtime)')
     report.note(f'sleep loop: period p50/p99 {_num(sleep["period_p50_us"])}/'
                 f'{_num(sleep["period_p99_us"])} us, wake-up lateness p50/p99 '
                 f'{_num(sleep["lateness_p50_us"])}/{_num(sleep["lateness_p99_us"])} us; '
-                f'rcl timer: {timer["callbacks"]} callbacks for {timer["expected"]} periods, '
-                f'period p50/p99 {_num(timer["period_p50_us"])}/{_num(timer["period_p99_us"])} us,'
-                f' {timer["gaps_over_2_periods"]} gaps > 2 periods')
+                f'rcl timer: {timer["callbacks"]} callbacks for {timer["expected"]} periods '
+                f'({timer["skipped"]} skipped), period p50/p99 {_num(timer["period_p50_us"])}/'
+                f'{_num(timer["period_p99_us"])} us, {timer["gaps_over_2_periods"]} gaps > 2 '
+                f'periods')
 
 
 # -- 4. recorder ---------------------------------------------------------------------------

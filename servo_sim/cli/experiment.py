@@ -2,8 +2,8 @@
 
     experiment PRESET|PARAMS_FILE [--out BAG_DIR] [--duration SECONDS] [--single-process]
                [--mode lockstep|realtime] [--namespace NS] [--set TICK:NODE.NAME=VALUE ...]
-               [--affinity auto|pin|off]
-    experiment --all [--single-process] [--affinity auto|pin|off] [--no-report]
+               [--affinity auto|pin|off] [--allow-late]
+    experiment --all [--single-process] [--affinity auto|pin|off] [--allow-late] [--no-report]
 
 Every node runs as its own process (``--single-process``: all nodes in this process with one
 executor).  The runner writes the run's complete parameter file next to the bag, starts the
@@ -12,8 +12,10 @@ the plant (``~/start``), shows progress, lets the recorder close the bag after t
 stops every process (also on Ctrl-C or when a node dies) and prints the step metrics.
 A lockstep run of separate processes pins the nodes of its critical path to one CPU and the
 others to the rest once the graph is connected (:func:`cpu_affinity`, :func:`pin_process`).
-Exit code 0 on success; 1 with a one-line reason on any failure; 130 on Ctrl-C or SIGTERM;
-2 for bad arguments.
+A real-time run ends with the plant's verdict (did real time hold? :mod:`servo_sim.core.realtime`),
+printed and stored in ``metrics.json`` and the bag.
+Exit code 0 on success; 1 with a one-line reason on any failure; 3 when real time did not hold
+(unless ``--allow-late``); 130 on Ctrl-C or SIGTERM; 2 for bad arguments.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from __future__ import annotations
 import argparse
 import copy
 import ctypes
+import json
 import math
 import os
 import shutil
@@ -172,6 +175,8 @@ class Result:
     loop_s: float = 0.0
     #: wall time from the last tick until the recorder closed the bag [s]
     drain_s: float = 0.0
+    #: real time: the verdict on the run (None in lockstep, or if none was recorded)
+    realtime: Any = None
 
 
 def pdeathsig() -> None:  # pragma: no cover - runs in the child
@@ -399,6 +404,7 @@ class Runner:
         self.recorder_ready = False
         self._last_progress = time.monotonic()
         self._loop_start = self._loop_end = self._done_at = 0.0
+        self._verdict_json = ''  # real time: the plant's verdict, as its diagnostics say
 
     # -- public ---------------------------------------------------------------------------
     def run(self) -> Result:
@@ -527,7 +533,9 @@ class Runner:
                 self._loop_start = time.monotonic()
                 plant.request_start()
                 self._wait_done(monitor, lambda: None, lambda: recorder.writer.finished,
-                                drained=lambda: recorder.writer.message_count,
+                                # loop messages only: the plant's 1 Hz diagnostics go on
+                                # after its last tick and would never let it be quiet
+                                drained=lambda: recorder.loop_messages,
                                 close=recorder.close)
         except ServoSimError as err:
             raise ExperimentError(str(err)) from err
@@ -543,6 +551,7 @@ class Runner:
 
         from diagnostic_msgs.msg import DiagnosticArray
 
+        from servo_sim.core.realtime import DIAGNOSTICS_PREFIX
         from servo_sim.nodes.plant import HELD
         from servo_sim.nodes.recorder import stamp_of
         from servo_sim.nodes.runtime import LATEST_QOS, LOOP_QOS
@@ -562,6 +571,11 @@ class Runner:
             self._poke()
 
         def on_diagnostics(msg: DiagnosticArray) -> None:
+            for status in msg.status:
+                if status.name == f'{PLANT}: servo loop':
+                    self._verdict_json = next(
+                        (v.value for v in status.values
+                         if v.key == f'{DIAGNOSTICS_PREFIX}verdict'), self._verdict_json)
             if any(s.name == f'{PLANT}: servo loop' and s.message == HELD for s in msg.status):
                 # the plant holds a --set tick; the header stamp is its sim time (exact)
                 stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -768,11 +782,30 @@ class Runner:
                                   f'{self.ticks + 1} '
                                   f'({tick_summary(self.out, ts_ns=self.ts_ns)})')
         metrics = step_metrics(trace.t_ns, trace['reference'], trace['theta_s'])
-        write_metrics(self.out, self.name, len(trace), metrics, wall_s=wall)
+        verdict = None if self.lockstep else self._verdict()
+        write_metrics(self.out, self.name, len(trace), metrics, wall_s=wall, realtime=verdict)
         loop_s = self._loop_end - self._loop_start if self._loop_end else 0.0
         drain_s = max(0.0, self._done_at - self._loop_end) if self._loop_end else 0.0
         return Result(self.name, self.out, len(trace), wall, metrics, trace, loop_s=loop_s,
-                      drain_s=drain_s)
+                      drain_s=drain_s, realtime=verdict)
+
+    def _verdict(self) -> Any:
+        """The plant's final real-time verdict: the bag's (servo_sim.realtime), else the
+        newest the monitor saw in the diagnostics; None if neither holds one."""
+        from servo_sim.bag.reader import BagReader
+        from servo_sim.cli.report import recorded_verdict
+        from servo_sim.core.realtime import Verdict
+        try:
+            with BagReader(self.out) as reader:
+                verdict = recorded_verdict(reader.custom_data, self.out)
+        except ServoSimError:
+            verdict = None
+        if verdict is None and self._verdict_json:
+            try:
+                verdict = Verdict.from_dict(json.loads(self._verdict_json))
+            except ValueError:
+                verdict = None
+        return verdict
 
 
 def metrics_table(results: list[Result]) -> str:
@@ -809,6 +842,10 @@ def _parser() -> argparse.ArgumentParser:
                         help='replace a bag already in the output directory (and its '
                         'metrics.json, response.png and params.yaml); without it such a run '
                         'is refused (exit 2)')
+    parser.add_argument('--allow-late', action='store_true',
+                        help='real time: exit 0 even when real time did not hold (the '
+                        'verdict is printed and recorded either way; without this flag such '
+                        'a run exits 3)')
     parser.add_argument('--no-report', action='store_true',
                         help='with --all: skip figures and the claims check')
     return parser
@@ -846,6 +883,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f'{name}: {result.ticks} ticks, loop {result.loop_s:.2f} s ({rate}), '
               f'{result.wall_s:.2f} s with start-up and checks -> {result.bag}', flush=True)
         print(metrics_table([result]))
+        if not runner.lockstep:
+            late = _realtime_verdict(name, result.realtime, allow_late=args.allow_late)
+            if late:
+                return late
         step_s = runner.config[STEP_REFERENCE]['step_time']
         if result.ticks and result.trace.t[-1] <= step_s:
             print(f'experiment: note: the run ends at {result.trace.t[-1]:g} s, before the step '
@@ -862,6 +903,31 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+#: exit code of a real-time run in which real time did not hold (without --allow-late)
+EXIT_NOT_REAL_TIME = 3
+
+
+def _realtime_verdict(name: str, verdict: Any, *, allow_late: bool) -> int:
+    """Print a real-time run's verdict; EXIT_NOT_REAL_TIME if it did not hold and late runs
+    are not allowed, else 0."""
+    if verdict is None:
+        print(f'{name}: real time: no verdict recorded (the plant\'s final diagnostics did '
+              f'not arrive): treated as not held', flush=True)
+    else:
+        print(f'{name}: {verdict.summary()}', flush=True)
+    if verdict is not None and verdict.held:
+        return 0
+    if allow_late:
+        print('experiment: note: real time did not hold; the run is kept (--allow-late): '
+              'its response describes this machine\'s scheduler as much as the servo',
+              file=sys.stderr)
+        return 0
+    print(f'experiment: real time did not hold (exit {EXIT_NOT_REAL_TIME}); the bag is kept; '
+          f'--allow-late accepts such runs, --single-process or a lower rate_hz may hold it',
+          file=sys.stderr)
+    return EXIT_NOT_REAL_TIME
+
+
 def _run_all(args: argparse.Namespace) -> int:
     """Every preset, each in a fresh ``experiment`` process (a clean DDS participant: no
     endpoint of the previous run can linger into the next), then ``report`` on all bags."""
@@ -875,6 +941,7 @@ def _run_all(args: argparse.Namespace) -> int:
                 command += [flag, str(value)]
         command += ['--single-process'] if args.single_process else []
         command += ['--overwrite'] if args.overwrite else []
+        command += ['--allow-late'] if args.allow_late else []
         command += ['--affinity', args.affinity]
         for text in args.set:
             command += ['--set', text]

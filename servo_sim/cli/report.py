@@ -31,6 +31,7 @@ from typing import Any
 
 from servo_sim.core.engine import Trace
 from servo_sim.core.metrics import StepInfo, step_metrics
+from servo_sim.core.realtime import CUSTOM_DATA_KEY, Verdict
 from servo_sim.errors import one_line, ReportError, ServoSimError
 from servo_sim.params import PLANT
 from servo_sim.presets import PRESETS
@@ -81,8 +82,11 @@ def _finite_or_none(value: float) -> float | None:
 
 
 def metrics_record(preset: str, ticks: int, info: StepInfo,
-                   wall_s: float | None = None) -> dict[str, Any]:
-    """The content of ``metrics.json``: preset, ticks, optional wall_s [s], metrics.
+                   wall_s: float | None = None,
+                   realtime: Verdict | None = None) -> dict[str, Any]:
+    """The content of ``metrics.json``: preset, ticks, optional wall_s [s], metrics, and for
+    a real-time run its verdict (``realtime``: held, figures, limits; see
+    :mod:`servo_sim.core.realtime`).
 
     Metric values in SI (times s, angles rad, overshoot/undershoot %); a metric that is not
     defined (e.g. no settling within the run) is ``null`` so the file is strict JSON.
@@ -91,11 +95,13 @@ def metrics_record(preset: str, ticks: int, info: StepInfo,
     if wall_s is not None:
         record['wall_s'] = wall_s
     record['metrics'] = {k: _finite_or_none(v) for k, v in info.as_dict().items()}
+    if realtime is not None:
+        record['realtime'] = json.loads(realtime.to_json())
     return record
 
 
 def write_metrics(bag: Path, preset: str, ticks: int, info: StepInfo,
-                  wall_s: float | None = None) -> Path:
+                  wall_s: float | None = None, realtime: Verdict | None = None) -> Path:
     """Write ``bag/metrics.json`` (atomically); keep a recorded ``wall_s`` if none is given."""
     path = Path(bag) / METRICS_FILE
     if wall_s is None:
@@ -105,7 +111,7 @@ def write_metrics(bag: Path, preset: str, ticks: int, info: StepInfo,
                 wall_s = float(old['wall_s'])
         except (OSError, ValueError, AttributeError):
             pass
-    text = json.dumps(metrics_record(preset, ticks, info, wall_s), indent=2,
+    text = json.dumps(metrics_record(preset, ticks, info, wall_s, realtime), indent=2,
                       allow_nan=False) + '\n'
     tmp = path.with_name(f'.{METRICS_FILE}.tmp')
     tmp.write_text(text)
@@ -122,6 +128,8 @@ class Recording:
     preset: str
     trace: Trace
     metrics: StepInfo
+    #: a real-time recording's verdict (the bag's custom_data), None for lockstep
+    realtime: Verdict | None = None
 
     @property
     def label(self) -> str:
@@ -160,7 +168,21 @@ def load_recording(bag: str | Path) -> Recording:
     directory = bag if bag.is_dir() else bag.parent   # an .mcap file: outputs beside it
     preset = custom.get('servo_sim.preset') or directory.name
     info = step_metrics(trace.t_ns, trace['reference'], trace['theta_s'])
-    return Recording(directory, preset, trace, info)
+    return Recording(directory, preset, trace, info, recorded_verdict(custom, bag))
+
+
+def recorded_verdict(custom_data: dict[str, str], bag: Path) -> Verdict | None:
+    """The real-time verdict a bag's custom_data holds (None if none, or if it is unreadable:
+    then with a note)."""
+    text = custom_data.get(CUSTOM_DATA_KEY)
+    if not text:
+        return None
+    try:
+        return Verdict.from_dict(json.loads(text))
+    except ValueError as err:
+        print(f'report: note: {bag}: {CUSTOM_DATA_KEY} is not a verdict ({one_line(err)}); '
+              f'left out', file=sys.stderr)
+        return None
 
 
 # --- figures and claims ------------------------------------------------------------------
@@ -185,8 +207,10 @@ def write_figures(recordings: Sequence[Recording], presets: dict[str, Recording]
     from servo_sim import figures
     written = []
     for rec in recordings:
+        verdict = rec.realtime
         written.append(figures.response_figure(
-            rec.trace, rec.metrics, name=rec.label, path=rec.bag / figures.RESPONSE_FILE))
+            rec.trace, rec.metrics, name=rec.label, path=rec.bag / figures.RESPONSE_FILE,
+            note=verdict.summary() if verdict else '', warn=bool(verdict and not verdict.held)))
     for key, needed in COMPARISONS.items():
         if not all(p in presets for p in needed):
             continue
@@ -242,8 +266,12 @@ def main(argv: list[str] | None = None) -> int:
     presets = _by_preset(recordings)
     try:
         for rec in recordings:
-            write_metrics(rec.bag, rec.preset, len(rec.trace), rec.metrics)
+            write_metrics(rec.bag, rec.preset, len(rec.trace), rec.metrics,
+                          realtime=rec.realtime)
         print(metrics_table((rec.label, rec.metrics) for rec in recordings))
+        for rec in recordings:
+            if rec.realtime is not None:
+                print(f'{rec.label}: {rec.realtime.summary()}')
         if not args.no_figures:
             for path in write_figures(recordings, presets, args.fig_dir):
                 print(f'figure: {path}')

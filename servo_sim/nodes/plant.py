@@ -17,6 +17,7 @@ time from publishing tick k to receiving the command stamped t_k.  Both modes pu
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections import deque, OrderedDict
@@ -32,6 +33,7 @@ from std_srvs.srv import Trigger
 from servo_sim.core.cdr import (decode_joint_state, encode_clock, joint_state_decoder,
                                 joint_state_encoder)
 from servo_sim.core.plant import Plant
+from servo_sim.core.realtime import DIAGNOSTICS_PREFIX, Limits, Timing, Verdict
 from servo_sim.errors import MessageError
 from servo_sim.nodes.runtime import (DropCounts, LATEST_QOS, LOOP_QOS, main_for, raw_publish,
                                      SchemaParameters, reject, steady_timer, Unannounced)
@@ -44,6 +46,8 @@ SAFE_STATE = 'safe state: no drive_command within command_timeout, 0 V applied'
 HELD = 'held: waiting for hold_at_tick to change'
 #: The diagnostics message of a plant whose run is over (``duration`` reached).
 FINISHED = 'finished'
+#: What a real-time plant's diagnostics message adds while real time does not hold (WARN).
+NOT_HELD = 'real time not held'
 _MATCH_TIMEOUT_S = 5.0
 _WINDOW = 5000
 
@@ -75,8 +79,10 @@ class PlantNode(Node):
         self._held_since = 0.0
         self.disturbance = 0.0
         self.latest_command = 0.0
-        self.deadline_misses = 0
         self.stalled = False
+        # whole-run timing of real time and its verdict (servo_sim.core.realtime)
+        self.timing = Timing(self.ts_ns, Limits.from_params(values))
+        self._final: Verdict | None = None  # the verdict at the run's end (kept)
         # real time: wall time [ns] of the newest command, the safe state (0 V) and how often
         # it was entered; _safe_changed asks the executor thread for diagnostics at once
         self._command_at = 0
@@ -224,7 +230,10 @@ class PlantNode(Node):
         stamp = msg.stamp_ns
         sent = self._published_at.pop(stamp // self.ts_ns, None)
         if sent is not None:
-            self._latency_ns.append(time.monotonic_ns() - sent)
+            latency = time.monotonic_ns() - sent
+            self._latency_ns.append(latency)
+            if not self.lockstep:
+                self.timing.latency(latency)
         if not self.lockstep:
             self.latest_command = volts
             self._command_at = time.monotonic_ns()
@@ -287,6 +296,10 @@ class PlantNode(Node):
         recorder that closes on the last loop message still gets them)."""
         self.done = True
         self.get_logger().info(f'finished {self.k} ticks ({self.k * self.ts_ns * 1e-9:g} s)')
+        if not self.lockstep:
+            verdict = self._final = self.verdict()
+            log = self.get_logger()
+            (log.info if verdict.held else log.warning)(verdict.summary())
         self._publish_diagnostics()
 
     def _housekeeping(self) -> None:
@@ -321,6 +334,7 @@ class PlantNode(Node):
 
     # -- real time -----------------------------------------------------------------------
     def _realtime_loop(self) -> None:
+        self._raise_priority()
         period = self.ts_ns
         clock = time.monotonic_ns
         next_deadline = clock() + period
@@ -332,8 +346,7 @@ class PlantNode(Node):
             if delay > 0:
                 time.sleep(delay * 1e-9)
             now = clock()
-            if now - next_deadline > period:
-                self.deadline_misses += 1
+            self.timing.period(now, next_deadline, last)
             self._period_ns.append(now - last)
             last = now
             self.params.apply_pending()
@@ -349,6 +362,22 @@ class PlantNode(Node):
             next_deadline += period
             if self._past_end():
                 break  # finished from this thread: before the loop's last outputs arrive
+
+    def _raise_priority(self) -> None:
+        """``realtime.priority`` > 0: this (the deadline loop's) thread to SCHED_FIFO at that
+        priority; refused (no capability): one warning, normal scheduling."""
+        priority = self.params.values['realtime.priority']
+        if not priority:
+            return
+        try:   # pid 0: the calling thread (Linux)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError) as err:
+            why = getattr(err, 'strerror', None) or str(err)
+            self.get_logger().warning(
+                f'realtime.priority {priority}: SCHED_FIFO refused ({why}); the deadline loop '
+                f'runs at normal priority (it needs CAP_SYS_NICE or an rtprio limit)')
+        else:
+            self.get_logger().info(f'deadline loop at SCHED_FIFO priority {priority}')
 
     def _command(self, now_ns: int) -> float:
         """The command [V] of this period: the latest, or the safe state's 0 V once none has
@@ -370,8 +399,21 @@ class PlantNode(Node):
             self.get_logger().info(f'commands are back at tick {self.k}: safe state left')
         return self.latest_command
 
+    @property
+    def deadline_misses(self) -> int:
+        """Periods started more than one period after their deadline (real time)."""
+        return self.timing.late_periods
+
+    def verdict(self) -> Verdict:
+        """Real time held so far (the whole run once it has finished)?  See
+        :mod:`servo_sim.core.realtime`."""
+        if self._final is not None:
+            return self._final
+        return self.timing.verdict(self.k + 1 if self.started else 0)
+
     def statistics(self) -> dict[str, float]:
-        """Real-time figures: deadline misses, period and latency percentiles [us]."""
+        """Real-time figures: deadline misses, period and latency percentiles [us] (of the
+        last 5,000 periods and ticks)."""
         out: dict[str, float] = {'tick': float(self.k),
                                  'deadline_misses': float(self.deadline_misses)}
         if not self.lockstep:
@@ -389,16 +431,24 @@ class PlantNode(Node):
     def _publish_diagnostics(self) -> None:
         self._last_diag = time.monotonic()
         stats = self.statistics()
+        verdict = self.verdict() if not self.lockstep and self.started else None
+        late = verdict is not None and not verdict.held
         level = (DiagnosticStatus.ERROR if self.stalled else
-                 DiagnosticStatus.WARN if self.safe_state else DiagnosticStatus.OK)
+                 DiagnosticStatus.WARN if self.safe_state or late else DiagnosticStatus.OK)
+        message = (HELD if self.held else 'stalled: waiting for drive_command' if self.stalled
+                   else FINISHED if self.done else SAFE_STATE if self.safe_state
+                   else 'running' if self.started else 'waiting to start')
         status = DiagnosticStatus(
             level=level, name=f'{self.get_name()}: servo loop', hardware_id=self.names[0],
-            message=(HELD if self.held else 'stalled: waiting for drive_command' if self.stalled
-                     else FINISHED if self.done else SAFE_STATE if self.safe_state
-                     else 'running' if self.started else 'waiting to start'))
+            message=f'{message}; {NOT_HELD}: {"; ".join(verdict.reasons)}'
+            if late and message in ('running', FINISHED) else message)
+        realtime = [] if verdict is None else [
+            KeyValue(key=f'{DIAGNOSTICS_PREFIX}held', value=str(verdict.held).lower()),
+            KeyValue(key=f'{DIAGNOSTICS_PREFIX}summary', value=verdict.summary()),
+            KeyValue(key=f'{DIAGNOSTICS_PREFIX}verdict', value=verdict.to_json())]
         status.values = [KeyValue(key='mode', value=self.params.values['mode'])] + [
             KeyValue(key=key, value=f'{value:g}') for key, value in stats.items()] + \
-            self.dropped.values() + [
+            realtime + self.dropped.values() + [
             KeyValue(key=f'unannounced {topic}', value=str(n))
             for topic, n in sorted(self.unannounced.taken.items())]
         self._dropped_reported = self.dropped.total

@@ -33,6 +33,7 @@ from servo_sim.bag.qos import LOOP_QOS as BAG_LOOP_QOS
 from servo_sim.bag.qos import QosProfile
 from servo_sim.bag.writer import BagWriter
 from servo_sim import paramfile
+from servo_sim.core.realtime import CUSTOM_DATA_KEY, DIAGNOSTICS_PREFIX
 from servo_sim.errors import BagError, ServoSimError
 from servo_sim.nodes.runtime import (DropCounts, LATEST_QOS, LOOP_DEPTH, main_for, RECORD_QOS,
                                      reject, SchemaParameters, steady_timer, Unannounced)
@@ -134,6 +135,8 @@ class RecorderNode(Node):
         self._stop_at = self.stop_after or 2 ** 63  # 0 = record until stopped
         self.last_stamp = 0
         self.changes: list[dict[str, Any]] = []
+        #: the newest real-time verdict of the plant's diagnostics (JSON; '' for none)
+        self.realtime_verdict = ''
         self._loop_counts: dict[int, int] = {}  # distinct ticks per loop channel
         self._newest: dict[int, int] = {}  # newest counted stamp [ns] per loop channel
         self.repeated: dict[int, int] = {}  # loop messages dropped per channel: a tick again
@@ -306,19 +309,30 @@ class RecorderNode(Node):
         reports its run finished."""
         if not self._write_other(channel, data, lambda: stamp_of(data)):
             return
-        if not self.params.values['stop_when_finished'] or self._finished_at:
-            return
         try:
             statuses = deserialize_message(data, DiagnosticArray).status
         except RuntimeError:  # not CDR: recorded as it came, nothing to learn from it
             return
-        if any(s.name.endswith(': servo loop') and s.message == FINISHED for s in statuses):
+        loops = [s for s in statuses if s.name.endswith(': servo loop')]
+        for status in loops:   # a real-time plant's verdict so far: the bag keeps the last
+            verdict = next((v.value for v in status.values
+                            if v.key == f'{DIAGNOSTICS_PREFIX}verdict'), None)
+            if verdict is not None:
+                self.realtime_verdict = verdict
+        if not self.params.values['stop_when_finished'] or self._finished_at:
+            return
+        if any(s.message.startswith(FINISHED) for s in loops):
             self._finished_at = time.monotonic()
             self._loop_seen = self._loop_total()
             self._quiet_since = self._finished_at
 
     def _loop_total(self) -> int:
         return sum(self._loop_counts.values()) + len(self._queue)
+
+    @property
+    def loop_messages(self) -> int:
+        """Loop messages received so far (written or queued; a repeated tick not counted)."""
+        return self._loop_total()
 
     def _check_finished(self) -> None:
         """``stop_when_finished``: close once the plant has finished and the loop has been
@@ -400,6 +414,9 @@ class RecorderNode(Node):
                 text = json.dumps(self.changes)
                 self.writer.set_custom_data('servo_sim.parameter_changes', text)
                 self.writer.add_metadata('servo_sim.parameter_changes', {'changes': text})
+            if self.realtime_verdict:
+                self.writer.set_custom_data(CUSTOM_DATA_KEY, self.realtime_verdict)
+                self.writer.add_metadata(CUSTOM_DATA_KEY, {'verdict': self.realtime_verdict})
             repeated = self.repeated_ticks()
             if repeated:
                 text = json.dumps(repeated)

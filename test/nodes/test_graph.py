@@ -751,7 +751,7 @@ def test_realtime_mode_reports_deadlines_and_latency(ros_env, tmp_path):
     out = tmp_path / 'rt'
     started = time.monotonic()
     done = run_experiment(['linear', '--out', str(out), '--mode', 'realtime',
-                           '--duration', '2'], ros_env)
+                           '--duration', '2', '--allow-late'], ros_env)
     wall_us = (time.monotonic() - started) * 1e6
     assert done.returncode == 0, done.stderr
     from diagnostic_msgs.msg import DiagnosticArray
@@ -765,7 +765,7 @@ def test_realtime_mode_reports_deadlines_and_latency(ros_env, tmp_path):
     values = {kv.key: kv.value for kv in diags[-1].status[0].values}
     assert values['mode'] == 'realtime'
     # the plant reports once its loop has ended: the last figures cover the whole run
-    assert diags[-1].status[0].message == 'finished'
+    assert diags[-1].status[0].message.startswith('finished')
     assert int(float(values['tick'])) == 2000
     assert 0 <= int(float(values['deadline_misses'])) <= 2000   # counted per period
     period = [float(values[f'period_{q}_us']) for q in ('p50', 'p99', 'max')]
@@ -777,6 +777,66 @@ def test_realtime_mode_reports_deadlines_and_latency(ros_env, tmp_path):
     latency = [float(values[f'latency_{q}_us']) for q in ('p50', 'p99', 'max')]
     assert 0.0 < latency[0] <= latency[1] <= latency[2] < wall_us, (latency, wall_us)
     assert counts['joint_states'] == 2001  # the plant published every tick; none lost
+    # the verdict: the same in the diagnostics, the bag's custom_data, metrics.json and
+    # what the runner printed; its late periods are the deadline misses counted per period
+    verdict = json.loads(values['realtime verdict'])
+    with BagReader(out) as reader:
+        assert json.loads(reader.custom_data['servo_sim.realtime']) == verdict
+    assert json.loads((out / 'metrics.json').read_text())['realtime'] == verdict
+    assert verdict['late_periods'] == int(float(values['deadline_misses']))
+    assert verdict['periods'] == 2000
+    assert values['realtime held'] == str(verdict['held']).lower()
+    assert ('real time held:' if verdict['held'] else 'real time NOT held:') in done.stdout
+
+
+def _recorded_verdict(bag):
+    """The verdict of a real-time bag, read twice: our reader's custom_data (metadata.yaml)
+    and the mcap library's metadata record; both must agree."""
+    from mcap.reader import make_reader
+    with BagReader(bag) as reader:
+        ours = json.loads(reader.custom_data['servo_sim.realtime'])
+    with open(next(bag.glob('*.mcap')), 'rb') as f:
+        records = [m for m in make_reader(f).iter_metadata() if m.name == 'servo_sim.realtime']
+    assert len(records) == 1
+    assert json.loads(records[0].metadata['verdict']) == ours
+    return ours
+
+
+def test_realtime_run_that_cannot_keep_up_says_so_and_exits_3(ros_env, tmp_path):
+    """Starved on purpose: a 20 kHz tick (50 us) through five node processes and DDS, which
+    no machine here answers within a tick.  The verdict says real time did not hold, the
+    runner exits 3 and keeps the bag; --allow-late exits 0 with the same verdict."""
+    params = tmp_path / 'fast.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    rate_hz: 20000.0\n')
+    out = tmp_path / 'fast'
+    done = run_experiment([str(params), '--out', str(out), '--mode', 'realtime',
+                           '--duration', '0.2'], ros_env)
+    assert done.returncode == 3, done.stderr
+    assert 'real time NOT held' in done.stdout
+    assert 'experiment: real time did not hold (exit 3)' in done.stderr
+    verdict = _recorded_verdict(out)
+    assert verdict['held'] is False and verdict['periods'] == 4000
+    assert verdict['latency_p99'] > 1.0   # ticks
+    assert json.loads((out / 'metrics.json').read_text())['realtime'] == verdict
+    again = run_experiment([str(params), '--out', str(out), '--mode', 'realtime',
+                            '--duration', '0.2', '--allow-late', '--overwrite'], ros_env)
+    assert again.returncode == 0, again.stderr
+    assert 'real time NOT held' in again.stdout and '--allow-late' in again.stderr
+    assert _recorded_verdict(out)['held'] is False
+
+
+def test_realtime_run_at_an_easy_rate_holds(ros_env, tmp_path):
+    """50 Hz (a 20 ms tick) in one process: held, exit 0, the verdict in the bag."""
+    params = tmp_path / 'slow.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    rate_hz: 50.0\n')
+    out = tmp_path / 'slow'
+    done = run_experiment([str(params), '--out', str(out), '--mode', 'realtime',
+                           '--duration', '4', '--single-process'], ros_env)
+    assert done.returncode == 0, done.stderr
+    assert 'real time held' in done.stdout
+    verdict = _recorded_verdict(out)
+    assert verdict['held'] is True and verdict['periods'] == 200
+    assert verdict['latency_p99'] < 1.0 and verdict['unanswered'] == 0
 
 
 def test_realtime_plant_reports_its_end_at_once(ros_env):
@@ -795,7 +855,7 @@ def test_realtime_plant_reports_its_end_at_once(ros_env):
     listener.create_subscription(
         DiagnosticArray, 'diagnostics',
         lambda msg: finished_at.append(time.monotonic())
-        if msg.status[0].message == 'finished' else None, LATEST_QOS)
+        if msg.status[0].message.startswith('finished') else None, LATEST_QOS)
     executor = make_executor()
     executor.add_node(plant)
     executor.add_node(listener)
@@ -877,9 +937,13 @@ def test_realtime_plant_applies_the_safe_state_without_commands(ros_env, faults)
         sending[0] = True
         spin_until(lambda: not plant.safe_state, 'commands to be taken again')
         spin_until(lambda: plant.plant.u_a == 6.0, '6 V applied again', timeout=1.0)
-        spin_until(lambda: statuses[-1].message == 'running', 'running diagnostics')
+        spin_until(lambda: statuses[-1].message.startswith('running'), 'running diagnostics')
         back = {v.key: v.value for v in statuses[-1].values}
-        assert statuses[-1].level == DiagnosticStatus.OK
+        # the safe state is left; what WARN remains is the verdict's (this test's commands
+        # answer no tick, so real time does not hold)
+        assert back['realtime held'] == 'false'
+        assert statuses[-1].level == DiagnosticStatus.WARN
+        assert 'real time not held' in statuses[-1].message
         assert (back['safe_state'], back['safe_state_entries']) == ('0', '1')
         faults.add('faults in the loop', 'real time: commands stop (watchdog, safe state 0 V)',
                    handled=1)
