@@ -949,7 +949,7 @@ def _run_all(args: argparse.Namespace) -> int:
         if done.returncode != 0:
             print(f'experiment: preset {name} failed (exit {done.returncode})',
                   file=sys.stderr)
-            return 2 if done.returncode == 2 else 1
+            return done.returncode if done.returncode in (2, EXIT_NOT_REAL_TIME) else 1
         bags.append(out)
     return 0 if args.no_report else _report(bags)
 

@@ -388,3 +388,37 @@ def test_experiment_refuses_an_existing_bag_and_overwrite_replaces_it(tmp_path, 
     assert not (out / 'response.png').exists()   # derived from the replaced bag: gone
     assert json.loads((out / 'metrics.json').read_text())['metrics']
     faults.add('no data lost by the tools', 'experiment into an existing bag', refused=1)
+
+
+@pytest.mark.parametrize('child, code', [(0, 0), (1, 1), (2, 2), (3, 3), (130, 1)])
+def test_all_stops_at_a_failed_preset_with_its_exit_code(monkeypatch, child, code):
+    """--all runs each preset in a child ``experiment``; a child that did not hold real time
+    (3) or got bad arguments (2) ends the run with that code, any other failure with 1."""
+    from servo_sim.cli import experiment
+    ran = []
+
+    def fake_run(command, **kwargs):
+        ran.append(command)
+        return subprocess.CompletedProcess(command, child)
+    monkeypatch.setattr(experiment.subprocess, 'run', fake_run)
+    monkeypatch.setattr(experiment, '_report', lambda bags: 0)
+    assert experiment.main(['--all', '--mode', 'realtime', '--allow-late']) == code
+    assert '--allow-late' in ran[0] and ran[0][ran[0].index('--mode') + 1] == 'realtime'
+    assert len(ran) == (len(experiment.PRESETS) if child == 0 else 1)
+
+
+def test_realtime_verdict_exit_codes(capsys):
+    from servo_sim.cli.experiment import _realtime_verdict, EXIT_NOT_REAL_TIME
+    from servo_sim.core.realtime import Timing
+    held, late = Timing(1_000_000), Timing(1_000_000)
+    for k in range(100):
+        held.period(k * 1_000_000, k * 1_000_000, (k - 1) * 1_000_000)
+        held.latency(200_000)
+        late.period(k * 1_000_000, (k - 3) * 1_000_000, (k - 1) * 1_000_000)
+    assert _realtime_verdict('x', held.verdict(101), allow_late=False) == 0
+    assert _realtime_verdict('x', late.verdict(101), allow_late=False) == EXIT_NOT_REAL_TIME
+    assert _realtime_verdict('x', late.verdict(101), allow_late=True) == 0
+    assert _realtime_verdict('x', None, allow_late=False) == EXIT_NOT_REAL_TIME
+    out = capsys.readouterr()
+    assert out.out.count('real time NOT held') == 2 and 'no verdict recorded' in out.out
+    assert 'exit 3' in out.err and '--allow-late' in out.err
