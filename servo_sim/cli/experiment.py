@@ -61,7 +61,10 @@ FOREIGN_TIMEOUT_S = 5.0
 FOREIGN_CHECK_S = 0.2
 STOP_TIMEOUT_S = 5.0
 DRAIN_TIMEOUT_S = 120.0
-DRAIN_QUIET_S = 1.0
+#: real time: the runner closes the recorder itself once its output has not grown for this
+#: long after the last tick (a safety net: the recorder closes itself on the plant's final
+#: diagnostics, stop_when_finished) [s]
+DRAIN_QUIET_S = 5.0
 #: The runner checks children, stalls, progress and --set changes at least this often [s].
 SLICE_S = 0.05
 #: ``--affinity``: ``auto`` pins a lockstep graph of separate processes (see cpu_affinity);
@@ -329,11 +332,13 @@ def run_config(config: Config, *, name: str, out: Path, duration: float,
         except ParameterError as err:
             raise ExperimentError(f'--mode {mode}: {err}') from err
     # lockstep: the recorder closes itself once it holds every tick; real time (where a
-    # loaded node may skip ticks): the runner closes it once its output is quiet, which also
-    # keeps the plant's final diagnostics (published right after the last tick) in the bag
+    # loaded node may skip ticks): once it has the plant's final diagnostics (its verdict)
+    # and the loop has been quiet for a second, as in the launch file (stop_when_finished);
+    # the runner closes it itself only if that does not happen (see Runner._wait_done)
     lockstep = run[PLANT]['mode'] == 'lockstep'
     run[RECORDER].update(output=str(out),
                          stop_after_ticks=duration_ticks(run) + 1 if lockstep else 0,
+                         stop_when_finished=not lockstep,
                          config_file=str(out / 'params.yaml'), preset=name)
     return run
 
@@ -667,8 +672,9 @@ class Runner:
         """Spin until ``done()``; stall and drain watchdogs.
 
         Lockstep: the recorder closes itself after the last tick.  Real time (where an
-        overloaded node may skip ticks): once the plant is done and the recorder's output
-        ``drained()`` has not grown for DRAIN_QUIET_S, ``close()`` it.
+        overloaded node may skip ticks): it closes itself on the plant's final diagnostics
+        (``stop_when_finished``); should that not happen, once the plant is done and the
+        recorder's output ``drained()`` has not grown for DRAIN_QUIET_S, ``close()`` it.
         """
         self._last_progress = time.monotonic()
         shown = time.monotonic()

@@ -363,12 +363,12 @@ class PlantNode(Node):
             if self._past_end():
                 break  # finished from this thread: before the loop's last outputs arrive
 
-    def _raise_priority(self) -> None:
+    def _raise_priority(self) -> bool:
         """``realtime.priority`` > 0: this (the deadline loop's) thread to SCHED_FIFO at that
-        priority; refused (no capability): one warning, normal scheduling."""
+        priority; refused (no capability): one warning, normal scheduling.  True if raised."""
         priority = self.params.values['realtime.priority']
         if not priority:
-            return
+            return False
         try:   # pid 0: the calling thread (Linux)
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
         except (OSError, AttributeError) as err:
@@ -376,8 +376,9 @@ class PlantNode(Node):
             self.get_logger().warning(
                 f'realtime.priority {priority}: SCHED_FIFO refused ({why}); the deadline loop '
                 f'runs at normal priority (it needs CAP_SYS_NICE or an rtprio limit)')
-        else:
-            self.get_logger().info(f'deadline loop at SCHED_FIFO priority {priority}')
+            return False
+        self.get_logger().info(f'deadline loop at SCHED_FIFO priority {priority}')
+        return True
 
     def _command(self, now_ns: int) -> float:
         """The command [V] of this period: the latest, or the safe state's 0 V once none has

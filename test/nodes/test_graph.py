@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import signal
 import subprocess
@@ -319,6 +320,11 @@ def _node_pid(children: list[int], name: str) -> int:
 
 #: loop topics the recorder writes once per tick (the others: diagnostics, parameter events)
 TICK_TOPICS = tick_topics()
+#: the loop topics each node publishes (as the recorder names them)
+OUTPUTS = {'plant': ('/clock', '/joint_states', '/motor_state'),
+           'step_reference': ('/reference',), 'encoder': ('/measured_joint_states',),
+           'p_controller': ('/controller_command',), 'lead_compensator': ('/lead_command',),
+           'friction_compensator': ('/drive_command',)}
 
 
 @pytest.mark.parametrize('node', run_nodes())
@@ -373,8 +379,10 @@ def test_killed_node_fails_the_run_and_leaves_nothing(
         assert recorded >= fault_tick + 1 - 100, (recorded, fault_tick)
     else:   # closed properly: every tick the runner saw, and the plant's last one at most
         assert recorded >= fault_tick + 1, (recorded, fault_tick)
+        # the killed node's own last message may have reached the next node and not yet the
+        # recorder (seen: p_controller's controller_command 890 of ticks 0..891): one less
         short = {topic: len(stamps[topic]) for topic in TICK_TOPICS
-                 if len(stamps[topic]) < recorded - 1}
+                 if len(stamps[topic]) < recorded - 1 - (topic in OUTPUTS.get(node, ()))}
         assert not short, (recorded, short)
     # lost: none where the bag was closed properly (asserted above); what a killed recorder
     # loses is measured by test_sigkill_loses_at_most_the_open_chunk (here the loop runs on
@@ -1318,3 +1326,54 @@ def test_a_launched_graph_ends_by_itself_and_stops_quietly(mode, ros_env, tmp_pa
     if mode == 'lockstep':
         assert len(trace) == 1001
         _assert_equals_engine(tmp_path / 'bag')
+
+
+def test_realtime_priority_raises_the_deadline_thread_or_warns(ros_env, monkeypatch):
+    """realtime.priority 30: the thread that calls it runs at SCHED_FIFO 30 where the process
+    may (root or CAP_SYS_NICE); refused, it stays at normal scheduling and says so."""
+    import threading
+
+    import rclpy
+
+    from servo_sim.nodes import plant as plant_module
+    from servo_sim.nodes.plant import PlantNode
+    from servo_sim.nodes.runtime import release
+
+    rclpy.init(args=['--ros-args', '-p', 'mode:=realtime', '-p', 'realtime.priority:=30'])
+    node = PlantNode()
+    try:
+        seen = {}
+
+        def run() -> None:
+            seen['raised'] = node._raise_priority()
+            seen['policy'] = os.sched_getscheduler(0)
+            seen['priority'] = os.sched_getparam(0).sched_priority
+        probe: dict[str, bool] = {}
+
+        def may_raise() -> None:   # may this process raise a thread to SCHED_FIFO at all?
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+                probe['allowed'] = True
+            except PermissionError:
+                probe['allowed'] = False
+        thread = threading.Thread(target=may_raise)
+        thread.start()
+        thread.join()
+        thread = threading.Thread(target=run)
+        thread.start()
+        thread.join()
+        if probe['allowed']:
+            assert seen == {'raised': True, 'policy': os.SCHED_FIFO, 'priority': 30}
+        else:
+            assert seen == {'raised': False, 'policy': os.SCHED_OTHER, 'priority': 0}
+        # refused: the thread stays at normal scheduling
+        monkeypatch.setattr(plant_module.os, 'sched_setscheduler',
+                            lambda *a: (_ for _ in ()).throw(PermissionError(1, 'denied')))
+        thread = threading.Thread(target=run)
+        thread.start()
+        thread.join()
+        assert seen == {'raised': False, 'policy': os.SCHED_OTHER, 'priority': 0}
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER   # never the caller's thread
+    finally:
+        release(None, [node])
+        rclpy.try_shutdown()
