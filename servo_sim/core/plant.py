@@ -234,6 +234,12 @@ _Event = tuple[float, float, float, str]
 _State = tuple[float, float, float, float]
 
 
+def _bounded(z: float, zmax: float) -> float:
+    """The bristle deflection z [rad] inside |z| <= zmax = (alpha_0 + alpha_1) / lambda_0,
+    the bound the exact LuGre flow never leaves."""
+    return z if -zmax <= z <= zmax else (zmax if z > 0.0 else -zmax)
+
+
 def _sign(v: float) -> int:
     return (v > 0.0) - (v < 0.0)
 
@@ -717,7 +723,8 @@ class Plant:
         """The constants of :meth:`_midpoint` for steps h / 2**depth, depth 0 .. _MAX_DEPTH + 1
         (computed once per sub-step length and limiter state; not kept for a piece between
         switches, ``cache`` False): (h [s], 2J/h, 2L/h, 2L/h + R, d2, lambda_0 h, K_m, K_e,
-        lambda_0, lambda_1, alpha_0, alpha_1, omega_sk, L > 0)."""
+        lambda_0, lambda_1, alpha_0, alpha_1, omega_sk, L > 0, fixed-point tolerance,
+        slow-sliding threshold squared, bristle bound (alpha_0 + alpha_1) / lambda_0)."""
         key = (h, limited)
         levels = self._level_cache.get(key) if cache else None
         if levels is None:
@@ -732,7 +739,7 @@ class Plant:
                 d2 = jh + c if limited else jh + c + km * ke / d1
                 levels.append((h, jh, q, d1, d2, lam0 * h, km, ke, lam0, self._lam1,
                                self._a0, self._a1, self._wsk, l_a > 0.0, _FP_TOL / h,
-                               slow2))
+                               slow2, (self._a0 + self._a1) / lam0))
                 h = 0.5 * h
             if cache:
                 self._level_cache[key] = levels
@@ -750,10 +757,7 @@ class Plant:
         first = self._midpoint(x, u, m_r, halves, limited)
         half = self._midpoint(first, u, m_r, halves, limited)
         if depth >= _MAX_DEPTH or abs(full[2] - half[2]) < _TOL_THETA:
-            z = (4.0 * half[3] - full[3]) / 3.0
-            zmax = (step[10] + step[11]) / step[8]
-            if abs(z) > zmax:   # the extrapolation too stays inside the LuGre bound
-                z = zmax if z > 0.0 else -zmax
+            z = _bounded((4.0 * half[3] - full[3]) / 3.0, step[16])   # extrapolated too
             return ((4.0 * half[0] - full[0]) / 3.0, (4.0 * half[1] - full[1]) / 3.0,
                     (4.0 * half[2] - full[2]) / 3.0, z)
         mid = self._refine(x, u, m_r, levels, depth + 1, limited, first)
@@ -766,8 +770,7 @@ class Plant:
         armature current is held at the limit when ``limited``."""
         i0, w0, th0, z0 = x
         (h, jh, q, d1, d2, lam0_h, km, ke, lam0, lam1, a0, a1, wsk, inductive, fp_tol,
-         slow2) = step
-        zmax = (a0 + a1) / lam0
+         slow2, zmax) = step
         if limited:
             p2 = jh * w0 - m_r + km * i0
         else:
@@ -799,10 +802,8 @@ class Plant:
             wm = ((p2 - lam0 * z0 * phi - lam1 * z0 * (e - 1.0) / h)
                   / (d2 + lam0_h * psi + lam1 * phi))
         z1 = h * phi * wm + z0 * e
-        if abs(z1) > zmax:
-            # the rate frozen at the previous iterate can carry z past the LuGre bound
-            # |z| <= (alpha_0 + alpha_1) / lambda_0 that the exact flow never leaves
-            z1 = zmax if z1 > 0.0 else -zmax
+        # a rate frozen at the previous iterate can carry z past the LuGre bound
+        z1 = _bounded(z1, zmax)
         if limited:
             return i0, 2.0 * wm - w0, th0 + h * wm, z1
         im = (p1 - ke * wm) / d1
