@@ -14,13 +14,18 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import numpy as np
+
 from servo_sim.core.engine import Trace, simulate
 from servo_sim.core.metrics import StepInfo
+from servo_sim.core.plant import drive_voltage
 from servo_sim.params import (FRICTION_COMPENSATOR, LEAD_COMPENSATOR, P_CONTROLLER, PLANT,
                               Config)
 
-#: Figure size of one panel [inch] and resolution [dpi].
+#: Figure size of one column [inch]: the response panel, and the row of signal panels
+#: under it (drive voltage, current, friction estimate); resolution [dpi].
 PANEL_SIZE = (6.4, 4.2)
+SIGNALS_HEIGHT = 2.3
 DPI = 110
 #: comparison figure -> file name (written next to the bags, see servo_sim.cli.report).
 COMPARISON_FILES = {
@@ -101,12 +106,85 @@ def _axes_response(ax: Any, curves: Sequence[Curve], *, title: str,
                 bbox={'boxstyle': 'round', 'facecolor': 'white', 'alpha': 0.8})
 
 
-def _figure(panels: int) -> tuple[Any, list[Any]]:
+def _figure(panels: int) -> tuple[Any, list[Any], list[list[Any]]]:
+    """A figure of ``panels`` columns: a response panel on top of each (one shared y axis)
+    and under it a row of three signal panels (:func:`_axes_signals`)."""
     from matplotlib.figure import Figure
-    fig = Figure(figsize=(PANEL_SIZE[0] * panels, PANEL_SIZE[1]), dpi=DPI,
+    fig = Figure(figsize=(PANEL_SIZE[0] * panels, PANEL_SIZE[1] + SIGNALS_HEIGHT), dpi=DPI,
                  layout='constrained')
-    axes = fig.subplots(1, panels, sharey=True, squeeze=False)[0]
-    return fig, list(axes)
+    grid = fig.add_gridspec(2, panels, height_ratios=(PANEL_SIZE[1], SIGNALS_HEIGHT))
+    tops: list[Any] = []
+    rows: list[list[Any]] = []
+    for j in range(panels):
+        tops.append(fig.add_subplot(grid[0, j], sharey=tops[0] if tops else None))
+        row = grid[1, j].subgridspec(1, 3)
+        rows.append([fig.add_subplot(row[0, m], sharex=tops[j]) for m in range(3)])
+    return fig, tops, rows
+
+
+class Signals(NamedTuple):
+    """What an engineer looks at next to theta_s, per tick of a trace: the drive command
+    and the armature voltage after dead zone and saturation [V], the armature current [A],
+    and the adaptive compensator's friction estimate M* [N*m] (None when it is off)."""
+
+    command: np.ndarray
+    voltage: np.ndarray
+    current: np.ndarray
+    estimate: np.ndarray | None
+
+
+def signals(trace: Trace) -> Signals:
+    """:class:`Signals` of a trace.  The voltage is the plant's own drive map
+    (:func:`servo_sim.core.plant.drive_voltage`) of the recorded command; M* is what the
+    compensator added, (u_drive - u_lead) K_m / R_a with its own motor constants."""
+    command = np.asarray(trace['u_drive'], dtype=float)
+    plant = trace.config.get(PLANT)
+    voltage = (np.array([drive_voltage(float(u), plant) for u in command]) if plant
+               else command)
+    comp = trace.config.get(FRICTION_COMPENSATOR, {})
+    added = command - np.asarray(trace['u_lead'], dtype=float)
+    estimate = None
+    if comp and (comp.get('enabled') or np.any(np.abs(added) > 0)):
+        estimate = added * comp['torque_constant'] / comp['armature_resistance']
+    return Signals(command, voltage, np.asarray(trace['current'], dtype=float), estimate)
+
+
+def _axes_signals(axes: Sequence[Any], curves: Sequence[Curve],
+                  styles: Sequence[dict] = ()) -> None:
+    """Drive voltage and friction estimate M* of each curve, held over each tick as the
+    plant holds them, and the armature current (sampled), on the three ``axes``; the
+    drive command before dead zone and saturation in grey where it differs."""
+    ax_u, ax_i, ax_m = axes
+    drawn_estimate = False
+    for j, curve in enumerate(curves):
+        style = {'linewidth': 1.0, **(dict(styles[j]) if j < len(styles) else {})}
+        style.pop('zorder', None)
+        sig = signals(curve.trace)
+        t = curve.trace.t
+        if j == len(curves) - 1 and np.any(sig.command != sig.voltage):
+            ax_u.step(t, sig.command, where='post', color='0.6', linewidth=0.8,
+                      label='command')
+        ax_u.step(t, sig.voltage, where='post', **style)
+        ax_i.plot(t, sig.current, **style)   # a state: sampled, not held
+        if sig.estimate is not None:
+            ax_m.step(t, sig.estimate, where='post', **style)
+            drawn_estimate = True
+    plant = curves[-1].trace.config.get(PLANT, {})
+    if plant.get('saturation.enabled'):
+        limit = plant['saturation.voltage_limit']
+        for level in (-limit, limit):
+            ax_u.axhline(level, color='tab:red', linestyle=':', linewidth=0.8)
+    if not drawn_estimate:
+        ax_m.text(0.5, 0.5, 'friction compensator off', transform=ax_m.transAxes,
+                  ha='center', va='center', fontsize='small', color='0.4')
+    for ax, label in ((ax_u, r'armature $u_a$ [V]'), (ax_i, 'current $i$ [A]'),
+                      (ax_m, r'estimate $M^*$ [N$\cdot$m]')):
+        ax.set_title(label, fontsize='small')
+        ax.set_xlabel('t [s]', fontsize='small')
+        ax.tick_params(labelsize='x-small')
+        ax.grid(True, alpha=0.3)
+    if ax_u.get_legend_handles_labels()[0]:
+        ax_u.legend(loc='best', fontsize='x-small')
 
 
 def _save(fig: Any, path: Path) -> Path:
@@ -119,9 +197,10 @@ def response_figure(trace: Trace, info: StepInfo, *, name: str, path: Path,
                     note: str = '', warn: bool = False) -> Path:
     """One experiment: reference and theta_s overlaid, metrics in a text box; ``note`` (the
     real-time verdict) under the plot, in red when ``warn``."""
-    fig, (ax,) = _figure(1)
-    _axes_response(ax, [Curve(trace, r'response $\theta_s$')],
-                   title=f'{name}: step response', info=info)
+    fig, (ax,), (row,) = _figure(1)
+    curves = [Curve(trace, r'response $\theta_s$')]
+    _axes_response(ax, curves, title=f'{name}: step response', info=info)
+    _axes_signals(row, curves, ({'color': 'tab:blue'},))
     if note:
         fig.text(0.01, 0.005, textwrap.fill(note, 110), fontsize='x-small', va='bottom',
                  ha='left', color='tab:red' if warn else 'black')
@@ -133,10 +212,11 @@ def fig3_saturation(linear: Trace, saturation: Trace, *, path: Path) -> Path:
     """Fig. 3: the saturated response against the linear one, overlaid."""
     limit = saturation.config.get(PLANT, {}).get('saturation.voltage_limit')
     sat_label = 'with saturation' + (rf' ($|u_a| \leq$ {limit:g} V)' if limit else '')
-    fig, (ax,) = _figure(1)
-    _axes_response(ax, [Curve(linear, 'linear'), Curve(saturation, sat_label)],
-                   title='Fig. 3 - the effects of saturation',
-                   styles=({'color': 'tab:blue'}, {'color': 'tab:red'}))
+    fig, (ax,), (row,) = _figure(1)
+    curves = [Curve(linear, 'linear'), Curve(saturation, sat_label)]
+    styles = ({'color': 'tab:blue'}, {'color': 'tab:red'})
+    _axes_response(ax, curves, title='Fig. 3 - the effects of saturation', styles=styles)
+    _axes_signals(row, curves, styles)
     return _save(fig, path)
 
 
@@ -147,12 +227,13 @@ def side_by_side(panels: Sequence[tuple[str, Sequence[Curve], StepInfo]], *, tit
     The last curve of a panel is the recorded response (solid blue); earlier ones are drawn
     dash-dotted on top of it (e.g. the linear ideal).
     """
-    fig, axes = _figure(len(panels))
-    for j, (ax, (panel_title, curves, info)) in enumerate(zip(axes, panels)):
+    fig, axes, rows = _figure(len(panels))
+    for j, (ax, row, (panel_title, curves, info)) in enumerate(zip(axes, rows, panels)):
         styles = [{'color': 'tab:orange', 'linestyle': '-.', 'linewidth': 1.5, 'zorder': 3}
                   for _ in curves[:-1]] + [{'color': 'tab:blue'}]
         _axes_response(ax, curves, title=f'({chr(ord("a") + j)}) {panel_title}', info=info,
                        styles=styles)
+        _axes_signals(row, curves, styles)
         if j:
             ax.set_ylabel('')
     fig.suptitle(title)

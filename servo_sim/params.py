@@ -3,7 +3,7 @@
 Every parameter of every node is declared here exactly once (name, type, default, unit, range,
 description).  The same declarations feed the ROS parameter descriptors of the nodes, the
 validation of parameter files and of ``ros2 param set``, the in-process engine's configuration
-and the README's parameter table (``python -m servo_sim.params`` prints it).
+and the parameter table of docs/parameters.md (``python -m servo_sim.params`` prints it).
 
 Default motor values: maxon RE 40 (Ø40 mm, graphite brushes, 150 W), order number 148877,
 48 V winding, from the maxon motor catalogue data sheet (see ``config/README.md``).
@@ -614,7 +614,7 @@ def seconds_to_ns(seconds: float) -> int:
 
 
 def markdown_table(nodes: Iterable[str] = tuple(SCHEMA)) -> str:
-    """The README's parameter table, generated from the schema."""
+    """The parameter table of docs/parameters.md, generated from the schema."""
     lines = ['| node | parameter | type | default | unit | allowed | description |',
              '|---|---|---|---|---|---|---|']
     seen: set[str] = set()
@@ -634,7 +634,7 @@ def markdown_table(nodes: Iterable[str] = tuple(SCHEMA)) -> str:
 
 def help_text(node: str) -> str:
     """``node``'s parameters for its ``--help``: name, type, default, unit, allowed values,
-    description (the README table's rows of that node)."""
+    description (the parameter table's rows of that node)."""
     lines = []
     for p in SCHEMA[node]:
         unit = f' {p.unit_text}' if p.unit_text else ''

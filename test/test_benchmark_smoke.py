@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from servo_sim.cli import benchmark
 from servo_sim.presets import run_nodes
 
 BIN = Path(sys.executable).parent
@@ -45,9 +46,12 @@ def _finite(value: object) -> bool:
 def test_benchmark_quick_prints_every_section(tmp_path: Path) -> None:
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
     out = tmp_path / 'bench.json'
+    doc = tmp_path / 'speed.md'
+    doc.write_text(f'# Speed\n\n{benchmark.MARKDOWN_BEGIN}\nold\n{benchmark.MARKDOWN_END}\n'
+                   f'\n## after\n')
     # the safety-net timeout is not a speed check: --quick is sized for ~30 s
     proc = subprocess.run(
-        [str(BIN / 'servo_benchmark'), '--quick', '--json', str(out),
+        [str(BIN / 'servo_benchmark'), '--quick', '--json', str(out), '--markdown', str(doc),
          '--domain-base', str(random.randint(1, 101))],
         env=env, capture_output=True, text=True, timeout=180, cwd=tmp_path)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -65,6 +69,7 @@ def test_benchmark_quick_prints_every_section(tmp_path: Path) -> None:
         assert label in text, f'{label!r} missing:\n{text}'
 
     data = json.loads(out.read_text())
+    _check_markdown(doc, data, text)
     model = data['model_core']
     for key in ('simulate_x_realtime', 'solve_ivp_x_realtime', 'control_x_realtime',
                 'engine_max_dtheta_s_vs_reference_rad', 'plant_advance_us_mean',
@@ -99,6 +104,28 @@ def test_benchmark_quick_prints_every_section(tmp_path: Path) -> None:
     while _leftovers(tag) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not _leftovers(tag)
+
+
+def _check_markdown(doc: Path, data: dict, text: str) -> None:
+    """--markdown: the block holds every printed row of every section, as a table row, and
+    is what --from-json writes from the run's --json."""
+    body = doc.read_text()
+    assert body.startswith('# Speed\n') and body.endswith('\n## after\n')
+    block = body.split(benchmark.MARKDOWN_BEGIN)[1].split(benchmark.MARKDOWN_END)[0]
+    assert 'old' not in block and 'quick' in block and 'load average' in block
+    for title in SECTIONS:
+        assert f'**{title}' in block, title
+    printed = [line.split()[0] for line in text.splitlines() if line.startswith('  ')
+               and not line.startswith(('  figure', '    '))]
+    rows = [line for line in block.splitlines() if line.startswith('| ') and '---' not in line
+            and not line.startswith('| figure |')]
+    assert len(rows) == len(printed) > 10, (rows, printed)
+    again = doc.with_name('again.md')
+    again.write_text(f'{benchmark.MARKDOWN_BEGIN}\n{benchmark.MARKDOWN_END}\n')
+    assert benchmark.main(['--from-json', str(doc.with_name('bench.json')), '--markdown',
+                           str(again)]) == 0
+    assert again.read_text() == f'{benchmark.MARKDOWN_BEGIN}\n{benchmark.markdown(data)}\n' \
+        f'{benchmark.MARKDOWN_END}\n'
 
 
 def _pid_of(text: str) -> str:

@@ -35,6 +35,38 @@ def test_the_documented_spellings_are_checked_against_rcl():
     assert set(paramfile.DOC_SPELLINGS) <= set(test_paramfile.SPELLINGS)
 
 
+def test_experiments_tables_are_generated_from_the_committed_bags():
+    """Regenerate with: report bags/*/ --markdown docs/experiments.md"""
+    from servo_sim.cli import report
+    from servo_sim.presets import PRESETS
+    recordings = [report.load_recording(ROOT / 'bags' / name) for name in PRESETS]
+    claims = report.claims_of(report._by_preset(recordings))
+    text = (ROOT / 'docs' / 'experiments.md').read_text()
+    block = _block(text, report.MARKDOWN_BEGIN, report.MARKDOWN_END)
+    assert block == report.markdown_tables(recordings, claims)
+    assert len(claims) == 6 and block.count('| PASS |') == 6
+
+
+def test_speed_tables_are_generated_from_the_committed_figures():
+    """Regenerate with: servo_benchmark --markdown docs/speed.md --json docs/speed.json
+    (or, from the committed figures: --from-json docs/speed.json --markdown docs/speed.md)"""
+    import json
+    from servo_sim.cli import benchmark
+    data = json.loads((ROOT / 'docs' / 'speed.json').read_text())
+    assert not data['machine']['quick'], 'docs/speed.json must be of a full run'
+    text = (ROOT / 'docs' / 'speed.md').read_text()
+    assert _block(text, benchmark.MARKDOWN_BEGIN, benchmark.MARKDOWN_END) == \
+        benchmark.markdown(data)
+
+
+def test_readme_is_a_front_page():
+    lines = README.splitlines()
+    assert len(lines) <= 200, f'README.md has {len(lines)} lines'
+    first_screen = '\n'.join(lines[:60])
+    for command in ('./run_experiments.sh', './run_tests.sh'):
+        assert command in first_screen
+
+
 def _markdown_files() -> list[Path]:
     return [ROOT / 'README.md', ROOT / 'config' / 'README.md',
             *sorted((ROOT / 'docs').glob('*.md'))]

@@ -100,7 +100,7 @@ class QosProfile:
 
 
 LOOP_QOS = QosProfile()
-"""QoS of the loop topics (README: ROS interface): RELIABLE, TRANSIENT_LOCAL, KEEP_LAST 1000."""
+"""QoS of the loop topics (docs/ros-interface.md): RELIABLE, TRANSIENT_LOCAL, KEEP_LAST 1000."""
 
 
 def _duration(ns: Optional[int]) -> Dict[str, int]:

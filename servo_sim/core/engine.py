@@ -20,7 +20,7 @@ from servo_sim.params import (ENCODER, EXPERIMENT, FRICTION_COMPENSATOR, LEAD_CO
                               P_CONTROLLER, PLANT, STEP_REFERENCE, Config, Value, build_config,
                               seconds_to_ns, tick_ns)
 
-#: Recorded signals, one value per tick (units in the README's interface table).
+#: Recorded signals, one value per tick (units in the topic table of docs/ros-interface.md).
 SIGNALS = ('reference', 'theta_s', 'omega_s', 'theta_m', 'omega_m', 'current', 'theta_meas',
            'omega_meas', 'u_controller', 'u_lead', 'u_drive')
 

@@ -4,7 +4,7 @@ State on the rotor shaft: ``x = [i, omega_m, theta_m, z]`` (armature current [A]
 [rad/s], rotor angle [rad], LuGre bristle deflection [rad]).  The backlash is a kinematic play
 operator on the gear output ``theta_g = theta_m / I`` giving the load angle ``theta_s``.
 
-Integration between ticks (the developers' choice, see README "Integrator"): ``substeps``
+Integration between ticks (docs/model.md, "The integrator"): ``substeps``
 equal sub-steps per tick, each an implicit midpoint step on (i, omega_m) in which the bristle
 state z is integrated *exactly* for a frozen relaxation rate ``a = lambda_0 |omega| / g(omega)``
 (exponential integrator) and the rate is re-evaluated at the midpoint (two passes).  The

@@ -214,3 +214,39 @@ def test_bad_bag_exits_1_with_one_line(make, recorded, tmp_path):
     assert str(named) in lines[0] or named == bag
     assert done.stdout == ''                  # nothing reported for the good bag either
     assert not (bag / 'metrics.json').exists() and not (bag / 'response.png').exists()
+
+
+def test_markdown_tables_are_the_metrics_json_values(recorded, tmp_path):
+    """``--markdown FILE``: one row per bag in the paper's order with the values of its
+    metrics.json, the claims with their verdicts; the rest of FILE stays as it was."""
+    from servo_sim.cli.report import MARKDOWN_BEGIN, MARKDOWN_END
+    doc = tmp_path / 'experiments.md'
+    doc.write_text(f'# head\n{MARKDOWN_BEGIN}\nold\n{MARKDOWN_END}\ntail\n')
+    bags = [recorded / p for p in reversed(PRESETS)]
+    code = main([*map(str, bags), '--no-figures', '--markdown', str(doc)])
+    assert code in (0, EXIT_CLAIM_FAILED)
+    text = doc.read_text()
+    assert text.startswith(f'# head\n{MARKDOWN_BEGIN}\n') and text.endswith(
+        f'\n{MARKDOWN_END}\ntail\n')
+    rows = [ln for ln in text.splitlines() if ln.startswith('| `')]
+    assert [r.split('`')[1] for r in rows] == list(PRESETS)     # the paper's order
+    for row, preset in zip(rows, PRESETS):
+        m = json.loads((recorded / preset / 'metrics.json').read_text())['metrics']
+        cells = [c.strip() for c in row.strip('|').split('|')]
+        assert float(cells[2]) == pytest.approx(m['rise_time'], abs=5e-4)
+        assert float(cells[5]) == pytest.approx(m['steady_state_value'], abs=5e-5)
+        sse = float(cells[6].replace('\u2212', '-'))
+        assert sse == pytest.approx(m['steady_state_error'], abs=5e-5)
+    claims = [ln for ln in text.splitlines() if ln.endswith(('| PASS |', '| FAIL |'))]
+    assert [c.split(' | ')[0] for c in claims] == [
+        '| friction: considerable steady-state error',
+        '| friction_compensated: sse ~gone, overshoot appears, settling longer']
+
+
+def test_markdown_without_markers_is_one_line_and_exit_1(recorded, tmp_path, capsys):
+    doc = tmp_path / 'plain.md'
+    doc.write_text('# no markers\n')
+    assert main([str(recorded / 'friction'), '--no-figures', '--markdown', str(doc)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(doc) in err[0] and 'markers' in err[0], err
+    assert doc.read_text() == '# no markers\n'
