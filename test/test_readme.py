@@ -63,8 +63,8 @@ def test_readme_is_a_front_page():
     lines = README.splitlines()
     assert len(lines) <= 200, f'README.md has {len(lines)} lines'
     first_screen = '\n'.join(lines[:60])
-    for command in ('./run_experiments.sh', './run_tests.sh'):
-        assert command in first_screen
+    for command in ('./run_experiments.sh', './run_tests.sh', '$B/plant '):
+        assert command in first_screen, command
 
 
 def _markdown_files() -> list[Path]:
