@@ -38,6 +38,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', _files('config/*.yaml')),
         ('share/' + package_name + '/launch', _files('launch/*.launch.py')),
+        ('share/' + package_name + '/examples', _files('examples/*.py')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -324,6 +324,16 @@ _P = (
     _f('kp', 10.0, 'V/V', 'Proportional gain K_P.'),
     _f('input_gain', 4.0, 'V/rad', 'Reference angle-to-voltage constant K_i.'),
     _f('feedback_gain', 4.0, 'V/rad', 'Measured angle-to-voltage constant K_T.'),
+    _f('ki', 0.0, '1/s', 'Integral gain K_I: adds K_I times the integral of the error '
+       'e = K_i theta_i - K_T theta_meas [V] (backward Euler at the tick rate). ki = kd = 0 '
+       'and no output_limit is the paper\'s P controller.', low=0.0),
+    _f('kd', 0.0, 's', 'Derivative gain K_D, on the measurement: adds -K_D K_T '
+       'd(theta_meas)/dt, low-pass filtered (no kick at a step of the reference).', low=0.0),
+    _f('derivative_filter', 0.0, 's', 'Time constant T_f of the first-order filter of the '
+       'derivative term (backward Euler); 0 is the plain backward difference.', low=0.0),
+    _f('output_limit', 0.0, 'V', '|u_c| <= this (0: no limit); while the output is at the '
+       'limit the integral stops growing in that direction (anti-windup by clamping).',
+       low=0.0),
 )
 
 _LEAD = (

@@ -4,7 +4,7 @@ import subprocess
 import sys
 
 ROOT = Path(__file__).resolve().parents[1]
-TARGETS = ('servo_sim', 'test', 'launch', 'scripts', 'setup.py')
+TARGETS = ('servo_sim', 'test', 'launch', 'scripts', 'examples', 'setup.py')
 
 
 def test_flake8():

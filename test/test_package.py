@@ -24,7 +24,7 @@ VENV = ROOT / '.venv'
 PKG = 'servo_sim'
 NESTED_ENV = 'SERVO_SIM_INSIDE_COLCON_TEST'
 SOURCE_ITEMS = ('package.xml', 'setup.py', 'setup.cfg', 'README.md', 'resource', PKG,
-                'config', 'launch', 'test')
+                'config', 'launch', 'examples', 'test')
 LAUNCHED_NODES = {'plant', 'encoder', 'step_reference', 'p_controller', 'lead_compensator',
                   'friction_compensator', 'recorder'}
 REQUIRED_EXECUTABLES = LAUNCHED_NODES | {'replay', 'experiment', 'report', 'reindex',
@@ -187,6 +187,8 @@ def test_colcon_build_installs_ament_layout(colcon_ws):
     assert sorted(p.name for p in (share / 'launch').glob('*.launch.py')) == \
         _source_files('launch/*.launch.py')
     assert _source_files('launch/*.launch.py'), 'no launch file in the source tree'
+    assert sorted(p.name for p in (share / 'examples').glob('*.py')) == \
+        _source_files('examples/*.py') == ['pid_controller.py']
     pyver = f'python{sys.version_info.major}.{sys.version_info.minor}'
     assert (prefix / 'lib' / pyver / 'site-packages' / PKG / '__init__.py').is_file()
     assert not (prefix / 'lib' / pyver / 'site-packages' / 'test').exists()

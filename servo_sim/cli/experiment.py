@@ -26,13 +26,14 @@ import ctypes
 import json
 import math
 import os
+import shlex
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Collection, Iterable, Mapping
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -279,6 +280,36 @@ def executable(name: str) -> list[str]:
     return [sys.executable, '-m', f'servo_sim.{package}.{name}']
 
 
+def parse_node_command(text: str) -> tuple[str, list[str]]:
+    """``NAME=COMMAND`` of ``--node`` -> (node name, command line split as a shell would);
+    ExperimentError naming what is wrong."""
+    name, sep, command = text.partition('=')
+    name = name.strip()
+    if not sep or not name or not command.strip():
+        raise ExperimentError(f'--node {text!r}: expected NAME=COMMAND, e.g. '
+                              f'p_controller="python3 examples/pid_controller.py"')
+    try:
+        words = shlex.split(command)
+    except ValueError as err:
+        raise ExperimentError(f'--node {text!r}: cannot split the command: {err}') from err
+    return name, words
+
+
+def check_commands(commands: Mapping[str, Sequence[str]], *, single_process: bool) -> None:
+    """ExperimentError unless every replaced node is a loop node of the graph (not the
+    recorder: the runner checks the bag it writes) and the run has separate processes."""
+    for name, words in commands.items():
+        if name not in LOOP_NODES:
+            raise ExperimentError(f'--node {name}=...: {name!r} is not a loop node of the '
+                                  f'graph; expected one of {", ".join(LOOP_NODES)}')
+        if single_process:
+            raise ExperimentError(f'--node {name}=...: a node of your own runs as a process '
+                                  f'of its own; leave out --single-process')
+        if not shutil.which(words[0]) and not Path(words[0]).is_file():
+            raise ExperimentError(f'--node {name}={shlex.join(words)}: {words[0]!r} is not '
+                                  f'an executable on PATH or a file')
+
+
 def default_bag_dir(name: str, namespace: str = '') -> Path:
     """``bags/<name>``, or ``bags/<ns>/<name>`` for a graph in a namespace (two graphs in
     two namespaces do not write one bag)."""
@@ -364,8 +395,12 @@ class Runner:
                  single_process: bool = False, mode: str | None = None,
                  namespace: str = '', changes: tuple[ScheduledChange, ...] = (),
                  progress: bool | None = None, drain_timeout: float = DRAIN_TIMEOUT_S,
-                 affinity: str = 'auto', overwrite: bool = False) -> None:
+                 affinity: str = 'auto', overwrite: bool = False,
+                 commands: Mapping[str, Sequence[str]] | None = None) -> None:
         check_affinity(affinity)
+        #: node -> the command line that replaces its executable (``--node NAME=COMMAND``)
+        self.commands = {name: list(cmd) for name, cmd in (commands or {}).items()}
+        check_commands(self.commands, single_process=single_process)
         if not overwrite:
             remove_bag(out, overwrite=False)   # BagExistsError before anything starts
         self.name = name
@@ -439,7 +474,7 @@ class Runner:
                 self.logs[name] = log
                 with open(log, 'wb') as fh:
                     self.procs[name] = subprocess.Popen(
-                        executable(name) + self._ros_args(params),
+                        (self.commands.get(name) or executable(name)) + self._ros_args(params),
                         stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                         preexec_fn=pdeathsig)
             executor = make_executor()
@@ -852,6 +887,11 @@ def _parser() -> argparse.ArgumentParser:
                         help='real time: exit 0 even when real time did not hold (the '
                         'verdict is printed and recorded either way; without this flag such '
                         'a run exits 3)')
+    parser.add_argument('--node', action='append', default=[], metavar='NAME=COMMAND',
+                        help='run COMMAND instead of the loop node NAME (a node of your own '
+                        'that keeps its topic contract; it gets the same --ros-args: the '
+                        'run\'s parameter file, namespace and remaps); repeatable; separate '
+                        'processes only')
     parser.add_argument('--no-report', action='store_true',
                         help='with --all: skip figures and the claims check')
     return parser
@@ -866,6 +906,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.all:
             return _run_all(args)
         changes = tuple(ScheduledChange.parse(text) for text in args.set)
+        commands = dict(parse_node_command(text) for text in args.node)
         name, loaded = read(args.preset, namespace=args.namespace)
         for note in loaded.notes[:MAX_NOTES]:
             print(f'experiment: note: {note}', file=sys.stderr)
@@ -881,7 +922,8 @@ def main(argv: list[str] | None = None) -> int:
                         out=args.out or default_bag_dir(name, args.namespace),
                         duration=args.duration, single_process=args.single_process,
                         mode=args.mode, namespace=args.namespace, changes=changes,
-                        affinity=args.affinity, overwrite=args.overwrite)
+                        affinity=args.affinity, overwrite=args.overwrite,
+                        commands=commands)
         result = runner.run()
         for tick, change in runner.applied:
             print(f'{name}: set {change.target} at tick {tick}')
@@ -951,6 +993,8 @@ def _run_all(args: argparse.Namespace) -> int:
         command += ['--affinity', args.affinity]
         for text in args.set:
             command += ['--set', text]
+        for text in args.node:
+            command += ['--node', text]
         done = subprocess.run(command, stdin=subprocess.DEVNULL)
         if done.returncode != 0:
             print(f'experiment: preset {name} failed (exit {done.returncode})',

@@ -86,17 +86,58 @@ class StepReference(Block):
 
 
 class PController(Block):
-    """u_c = K_P (K_i theta_i - K_T theta_meas) [V]."""
+    """The paper's P controller u_c = K_P e, e = K_i theta_i - K_T theta_meas [V], with
+    optional integral and derivative terms (a PID; ``ki = kd = 0`` and no ``output_limit``
+    computes exactly the P law):
+
+        I_k = I_{k-1} + K_I Ts e_k                                  (backward Euler)
+        D_k = T_f/(T_f + Ts) D_{k-1} + K_D/(T_f + Ts) (y_k - y_{k-1}),  y = -K_T theta_meas
+        u_k = K_P e_k + I_k + D_k,  clamped to +-output_limit
+
+    The derivative acts on the measurement (a step of the reference does not kick it) and
+    starts at 0 (y_{-1} = y_0).  Anti-windup by clamping: when the unclamped output is past
+    the limit and the error drives it further out, I_k stays at I_{k-1}.
+    """
 
     node = P_CONTROLLER
+
+    def __init__(self, params: Mapping[str, Value] | None = None) -> None:
+        super().__init__(params)
+        self.integral = 0.0     #: I_k [V]
+        self.derivative = 0.0   #: D_k [V]
+        self._last_y: float | None = None
 
     def _derive(self) -> None:
         p = self.params
         self._kp, self._ki, self._kt = p['kp'], p['input_gain'], p['feedback_gain']
+        ts = self.ts_ns * 1e-9
+        tf = p['derivative_filter']
+        self._i_step = p['ki'] * ts
+        self._d_keep = tf / (tf + ts)
+        self._d_gain = p['kd'] / (tf + ts)
+        self._limit = p['output_limit']
+        self._pid = bool(p['ki'] or p['kd'] or self._limit)
 
     def command(self, reference: float, measured: float) -> float:
-        """Controller output [V] from reference and measured angle [rad]."""
-        return self._kp * (self._ki * reference - self._kt * measured)
+        """Controller output [V] from reference and measured angle [rad]; call once per
+        tick (the integral and derivative terms step with it)."""
+        y = -self._kt * measured
+        last, self._last_y = self._last_y, y
+        if not self._pid:
+            return self._kp * (self._ki * reference - self._kt * measured)
+        error = self._ki * reference - self._kt * measured
+        self.derivative = self._d_keep * self.derivative + self._d_gain * (
+            y - (y if last is None else last))
+        integral = self.integral + self._i_step * error
+        u = self._kp * error + integral + self.derivative
+        limit = self._limit
+        if limit and abs(u) > limit:
+            if error * u > 0.0:          # integrating would push further out: hold it
+                integral = self.integral
+                u = self._kp * error + integral + self.derivative
+            u = max(-limit, min(limit, u))
+        self.integral = integral
+        return u
 
 
 class LeadCompensator(Block):

@@ -125,6 +125,93 @@ def test_p_controller_gain_change_takes_effect():
     assert ctrl.command(1.0, 0.0) == 120.0
 
 
+# --- PID (the P controller with ki, kd) ---------------------------------------------------
+
+PID_SETS = [  # (kp, ki [1/s], kd [s], derivative_filter [s], rate_hz): not the presets'
+    (10.0, 0.0, 0.0, 0.0, 1000.0), (7.5, 12.0, 0.0, 0.0, 1000.0),
+    (3.0, 0.0, 0.02, 0.0, 500.0), (20.0, 35.0, 0.05, 0.004, 1000.0),
+    (1.2, 250.0, 0.001, 0.0007, 2000.0),
+]
+
+
+def _pid(kp, ki, kd, tf, rate_hz, **extra):
+    return PController({'kp': kp, 'ki': ki, 'kd': kd, 'derivative_filter': tf,
+                        'rate_hz': rate_hz, 'input_gain': 3.0, 'feedback_gain': 5.0,
+                        **extra})
+
+
+def _lsim(tf_z, u):
+    import control
+    return control.forced_response(tf_z, U=u).outputs
+
+
+@pytest.mark.parametrize('kp, ki, kd, tf, rate_hz', PID_SETS)
+def test_pid_is_its_discrete_transfer_functions(kp, ki, kd, tf, rate_hz):
+    """Against python-control's discrete transfer functions: from the measurement (reference
+    0), kp + ki Ts z/(z-1) + kd/(T_f+Ts) (z-1)/(z - T_f/(T_f+Ts)) on -K_T theta_meas; from
+    the reference (measurement 0), kp + ki Ts z/(z-1) on K_i theta_i (no derivative)."""
+    import control
+    ts = round(1e9 / rate_hz) * 1e-9
+    z = control.tf([1, 0], [1], ts)
+    a, b = tf / (tf + ts), kd / (tf + ts)
+    meas = np.concatenate([[0.0], np.random.default_rng(3).normal(size=399)]) * 0.1
+    ref = np.concatenate([[0.0], np.cumsum(np.random.default_rng(4).normal(size=399))]) * 0.01
+    c_meas = kp + ki * ts * z / (z - 1) + b * (z - 1) / (z - a)
+    c_ref = kp + ki * ts * z / (z - 1)
+    pid = _pid(kp, ki, kd, tf, rate_hz)
+    got = [pid.command(0.0, m) for m in meas]
+    np.testing.assert_allclose(got, _lsim(c_meas, -5.0 * meas), rtol=1e-9, atol=1e-9)
+    pid = _pid(kp, ki, kd, tf, rate_hz)
+    got = [pid.command(r, 0.0) for r in ref]
+    np.testing.assert_allclose(got, _lsim(c_ref, 3.0 * ref), rtol=1e-9, atol=1e-9)
+
+
+def test_pid_with_ki_kd_zero_is_the_p_law_bit_for_bit():
+    rng = np.random.default_rng(5)
+    p_only = PController({'kp': 13.7, 'input_gain': 3.3, 'feedback_gain': 4.1})
+    pid = PController({'kp': 13.7, 'input_gain': 3.3, 'feedback_gain': 4.1, 'ki': 0.0,
+                       'kd': 0.0, 'derivative_filter': 0.01})
+    for ref, meas in rng.normal(size=(200, 2)):
+        expected = 13.7 * (3.3 * ref - 4.1 * meas)
+        assert p_only.command(ref, meas) == expected
+        assert pid.command(ref, meas) == expected
+
+
+def test_pid_derivative_does_not_kick_at_a_reference_step():
+    pid = _pid(5.0, 0.0, 0.1, 0.0, 1000.0)
+    out = [pid.command(0.0 if k < 10 else 1.0, 0.0) for k in range(20)]
+    assert out[10] == pytest.approx(5.0 * 3.0, abs=1e-12)   # K_P K_i: no derivative term
+    assert pid.derivative == 0.0
+
+
+def test_pid_anti_windup_leaves_the_limit_at_once():
+    """A constant error against the output limit: with clamping the integral stays where it
+    was when the output reached the limit, so the output leaves the limit as soon as the
+    error changes sign; without a limit the integral grows all the while."""
+    clamped = _pid(0.5, 100.0, 0.0, 0.0, 1000.0, output_limit=2.0)
+    free = _pid(0.5, 100.0, 0.0, 0.0, 1000.0)
+    refs = [1.0] * 200 + [-1.0] * 5       # e = K_i ref = +-3 V; K_P e = +-1.5 V
+    out_c = [clamped.command(r, 0.0) for r in refs[:200]]
+    out_f = [free.command(r, 0.0) for r in refs[:200]]
+    # one step of K_I Ts e = 0.3 V is taken (1.8 V), the second would pass 2 V: held there
+    assert max(out_c) <= 2.0 and clamped.integral == pytest.approx(0.3, abs=1e-15)
+    assert out_c[-1] == pytest.approx(1.8, abs=1e-12)
+    assert free.integral == pytest.approx(60.0, abs=1e-9)
+    after_c = clamped.command(-1.0, 0.0)
+    after_f = free.command(-1.0, 0.0)
+    assert after_c == pytest.approx(-1.5, abs=1e-12)        # leaves at once: -1.5 + 0.3 - 0.3
+    assert after_f == pytest.approx(-1.5 + 59.7, abs=1e-9)   # the wound-up integral holds on
+    assert out_f[-1] > 50.0
+
+
+@pytest.mark.parametrize('name, value', [('ki', -1.0), ('kd', -0.1),
+                                         ('derivative_filter', -0.001),
+                                         ('output_limit', -5.0)])
+def test_pid_rejects_negative_gains(name, value):
+    with pytest.raises(ParameterError, match=name):
+        PController({name: value})
+
+
 # --- lead compensator ------------------------------------------------------------------
 
 LEAD_SETS = [(0.036, 0.005, 1000.0), (0.036, 0.01, 1000.0), (0.01, 0.05, 1000.0),
