@@ -84,7 +84,8 @@ def metrics_text(info: StepInfo) -> str:
 
 
 def _axes_response(ax: Any, curves: Sequence[Curve], *, title: str,
-                   info: StepInfo | None = None, styles: Sequence[dict] = ()) -> None:
+                   info: StepInfo | None = None, styles: Sequence[dict] = (),
+                   box: str | None = None) -> None:
     """Draw the reference of the first curve and every curve's theta_s on ``ax``."""
     first = curves[0].trace
     ax.plot(first.t, first['reference'], color='black', linestyle='--', linewidth=1.0,
@@ -99,9 +100,9 @@ def _axes_response(ax: Any, curves: Sequence[Curve], *, title: str,
     ax.grid(True, alpha=0.3)
     ax.set_xlim(float(first.t[0]), float(first.t[-1]))
     ax.legend(loc='lower right', fontsize='small')
-    if info is not None:
+    if info is not None or box:
         # right half, between the settled response (top) and the legend (bottom)
-        ax.text(0.97, 0.62, metrics_text(info), transform=ax.transAxes, va='top',
+        ax.text(0.97, 0.62, box or metrics_text(info), transform=ax.transAxes, va='top',
                 ha='right', multialignment='left', fontsize='small', family='monospace',
                 bbox={'boxstyle': 'round', 'facecolor': 'white', 'alpha': 0.8})
 
@@ -194,12 +195,14 @@ def _save(fig: Any, path: Path) -> Path:
 
 
 def response_figure(trace: Trace, info: StepInfo, *, name: str, path: Path,
-                    note: str = '', warn: bool = False) -> Path:
-    """One experiment: reference and theta_s overlaid, metrics in a text box; ``note`` (the
-    real-time verdict) under the plot, in red when ``warn``."""
+                    note: str = '', warn: bool = False, box: str | None = None) -> Path:
+    """One experiment: reference and theta_s overlaid, metrics in a text box (``box``
+    instead of the step metrics: a tracking run's); ``note`` (the real-time verdict) under
+    the plot, in red when ``warn``."""
     fig, (ax,), (row,) = _figure(1)
     curves = [Curve(trace, r'response $\theta_s$')]
-    _axes_response(ax, curves, title=f'{name}: step response', info=info)
+    _axes_response(ax, curves, title=f'{name}: {"step response" if box is None else "tracking"}',
+                   info=info, box=box)
     _axes_signals(row, curves, ({'color': 'tab:blue'},))
     if note:
         fig.text(0.01, 0.005, textwrap.fill(note, 110), fontsize='x-small', va='bottom',

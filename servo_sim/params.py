@@ -315,9 +315,26 @@ _ENCODER = (
 )
 
 _STEP = (
-    _f('amplitude', 1.0, 'rad', 'Step amplitude theta_i after step_time (0 before).'),
-    _f('step_time', 0.5, 's', 'Time of the step; taken at the first tick t_k >= step_time.',
+    _f('amplitude', 1.0, 'rad', 'Step amplitude theta_i after step_time (0 before); the '
+       'amplitude of the other signals.'),
+    _f('step_time', 0.5, 's', 'Time of the step; taken at the first tick t_k >= step_time. '
+       'Every signal starts there (t\' = t_k - step_time).', low=0.0),
+    Param('signal', str, 'step', '', 'Reference signal from step_time on (0 before): step A; '
+          'ramp A, reached at rate; sine A sin(2 pi f t\'); square A sign(sin(2 pi f t\')); '
+          'chirp A sin(phase) with the frequency swept linearly from frequency to '
+          'frequency_end over sweep_time, then held; csv: the (time, position) rows of '
+          'trajectory_file, interpolated linearly. Plus offset.',
+          choices=('step', 'ramp', 'sine', 'square', 'chirp', 'csv')),
+    _f('offset', 0.0, 'rad', 'Added to the signal from step_time on.'),
+    _f('rate', 1.0, 'rad/s', 'Slope of the ramp (a rate-limited step to amplitude).', low=0.0,
+       low_open=True),
+    _f('frequency', 1.0, 'Hz', 'Frequency f of sine and square; start frequency of chirp.',
        low=0.0),
+    _f('frequency_end', 10.0, 'Hz', 'End frequency of chirp.', low=0.0),
+    _f('sweep_time', 5.0, 's', 'Duration of the chirp\'s sweep.', low=0.0, low_open=True),
+    Param('trajectory_file', str, '', '', 'csv: a file of rows "time, position" (time [s] from '
+          'step_time, increasing; position [rad]); a first row that is not numbers is a '
+          'header. Before the first row the first position, after the last the last.'),
 )
 
 _P = (
@@ -539,6 +556,10 @@ def check_node(node: str, values: Mapping[str, Value]) -> None:
     at start-up and on every change)."""
     if node == PLANT and values.get('use_sim_time') and values.get('mode') == 'realtime':
         raise ParameterError(PLANT_SIM_TIME_REALTIME)
+    if node == STEP_REFERENCE and 'trajectory_file' in values and (
+            values.get('signal') == 'csv' or values['trajectory_file']):
+        from servo_sim.core.blocks import read_trajectory   # blocks imports this module
+        read_trajectory(str(values.get('trajectory_file', '')))
 
 
 #: Why the plant refuses use_sim_time true in real time (its start-up error and the runner's).

@@ -9,9 +9,9 @@ from servo_sim import paramfile
 from servo_sim.errors import ParameterError
 from servo_sim.params import LOOP_NODES, RECORDER, SCHEMA, Config, FileConfig, read_config
 
-#: Presets in the order of the paper's figures (SPEC §4).
+#: Presets in the order of the paper's figures (SPEC §4), then the ones beyond the paper.
 PRESETS = ('linear', 'saturation', 'friction', 'friction_compensated', 'backlash',
-           'backlash_compensated', 'full_kp10', 'full_kp30')
+           'backlash_compensated', 'full_kp10', 'full_kp30', 'full_kp30_sine')
 
 
 def config_dir() -> Path:

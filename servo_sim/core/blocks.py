@@ -9,7 +9,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from pathlib import Path
 
+import numpy as np
+
+from servo_sim.errors import ParameterError
 from servo_sim.params import (ENCODER, FRICTION_COMPENSATOR, LEAD_COMPENSATOR, P_CONTROLLER,
                               STEP_REFERENCE, Value, defaults, seconds_to_ns, tick_ns, validate)
 
@@ -33,8 +37,14 @@ class Block:
 
     def set(self, name: str, value: Value) -> None:
         """Change one parameter (ParameterError if invalid; the old value stays)."""
+        old = self.params[name]
         self.params[name] = validate(self.node, name, value)
-        self._derive()
+        try:
+            self._derive()
+        except ParameterError:
+            self.params[name] = old
+            self._derive()
+            raise
 
     def _derive(self) -> None:
         """Recompute derived coefficients after a parameter change."""
@@ -72,17 +82,89 @@ class Encoder(Block):
 
 
 class StepReference(Block):
-    """theta_i = 0 before ``step_time``, ``amplitude`` from the first tick t_k >= step_time."""
+    """theta_i [rad] at tick t_k: 0 before ``step_time``, from the first tick t_k >=
+    step_time on ``offset`` + the ``signal`` at t' = t_k - step_time [s] (see the parameter
+    table: step, ramp, sine, square, chirp, csv).  A pure function of the stamp, so lockstep
+    stays exact and deterministic."""
 
     node = STEP_REFERENCE
 
     def _derive(self) -> None:
-        self._step_ns = seconds_to_ns(self.params['step_time'])
-        self._amplitude = self.params['amplitude']
+        p = self.params
+        self._step_ns = seconds_to_ns(p['step_time'])
+        self._amplitude = p['amplitude']
+        self._signal = p['signal']
+        self._offset = p['offset']
+        self._trajectory = None
+        if self._signal == 'csv' or p['trajectory_file']:
+            self._trajectory = read_trajectory(p['trajectory_file'])
 
     def value(self, t_ns: int) -> float:
         """Reference angle [rad] at sim time ``t_ns`` [ns]."""
-        return self._amplitude if t_ns >= self._step_ns else 0.0
+        if t_ns < self._step_ns:
+            return 0.0
+        if self._signal == 'step':
+            return self._amplitude + self._offset
+        return self._offset + self.shape((t_ns - self._step_ns) * 1e-9)
+
+    def shape(self, t: float) -> float:
+        """The signal without offset at ``t`` [s] after step_time."""
+        p, a = self.params, self._amplitude
+        kind = self._signal
+        if kind == 'step':
+            return a
+        if kind == 'ramp':
+            return math.copysign(min(abs(a), p['rate'] * t), a)
+        if kind == 'sine':
+            return a * math.sin(2.0 * math.pi * p['frequency'] * t)
+        if kind == 'square':
+            return a if (p['frequency'] * t) % 1.0 < 0.5 else -a
+        if kind == 'chirp':
+            f0, f1, sweep = p['frequency'], p['frequency_end'], p['sweep_time']
+            if t <= sweep:
+                cycles = f0 * t + 0.5 * (f1 - f0) * t * t / sweep
+            else:
+                cycles = 0.5 * (f0 + f1) * sweep + f1 * (t - sweep)
+            return a * math.sin(2.0 * math.pi * cycles)
+        times, positions = self._trajectory
+        return float(np.interp(t, times, positions))
+
+
+def read_trajectory(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """(times [s], positions [rad]) of a trajectory CSV file (``time, position`` rows; a
+    first row that is not numbers is a header); ParameterError naming the file and line."""
+    if not path:
+        raise ParameterError("parameter 'step_reference.signal': 'csv' needs a "
+                             "trajectory_file")
+    rows = []
+    try:
+        lines = Path(path).read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as err:
+        raise ParameterError(f"parameter 'step_reference.trajectory_file': {path!r}: cannot "
+                             f"read it ({getattr(err, 'strerror', None) or err})") from err
+    for number, line in enumerate(lines, 1):
+        if not line.strip() or line.lstrip().startswith('#'):
+            continue
+        cells = [c.strip() for c in line.replace(';', ',').split(',')]
+        try:
+            t, x = (float(c) for c in cells[:2]) if len(cells) >= 2 else (None, None)
+        except ValueError:
+            t = x = None
+        if t is None:
+            if not rows and number == 1:
+                continue   # a header
+            raise ParameterError(f'{path}:{number}: {line.strip()!r} is not "time, position" '
+                                 f'(two numbers)')
+        if not (math.isfinite(t) and math.isfinite(x)):
+            raise ParameterError(f'{path}:{number}: {line.strip()!r}: not finite')
+        if rows and t <= rows[-1][0]:
+            raise ParameterError(f'{path}:{number}: time {t:g} s does not increase (the row '
+                                 f'before: {rows[-1][0]:g} s)')
+        rows.append((t, x))
+    if not rows:
+        raise ParameterError(f'{path}: no "time, position" rows')
+    data = np.array(rows)
+    return data[:, 0].copy(), data[:, 1].copy()
 
 
 class PController(Block):

@@ -98,3 +98,56 @@ def step_metrics(t_ns: np.ndarray, reference: np.ndarray, response: np.ndarray) 
                   steady_state_error=amplitude + base - float(response[-1]),
                   residual_error=residual)
     return StepInfo(**values)
+
+
+@dataclass(frozen=True)
+class Tracking:
+    """How a response follows a reference that is not a step, from the reference's start:
+    RMS and largest |theta_i - theta_s| [rad]; for a sine, the gain |theta_s|/|theta_i| [1]
+    and phase [deg] (negative: theta_s lags) of the fundamental over whole periods after
+    ``settle`` [s]; nan where not defined."""
+
+    rms_error: float
+    max_error: float
+    gain: float = math.nan
+    phase_deg: float = math.nan
+
+    def as_dict(self) -> dict[str, float]:
+        """Field name -> value (SI; phase in degrees)."""
+        return asdict(self)
+
+
+def _phasor(t: np.ndarray, x: np.ndarray, omega: float) -> complex:
+    """Least-squares a + b sin(omega t) + c cos(omega t) of ``x``: the phasor b + jc."""
+    basis = np.column_stack([np.ones_like(t), np.sin(omega * t), np.cos(omega * t)])
+    (_, b, c), *_ = np.linalg.lstsq(basis, x, rcond=None)
+    return complex(b, c)
+
+
+def tracking_metrics(t_ns: np.ndarray, reference: np.ndarray, response: np.ndarray, *,
+                     start_ns: int, frequency: float | None = None,
+                     settle: float = 0.0) -> Tracking:
+    """:class:`Tracking` of ``response`` against ``reference`` (per tick, times [ns]) from
+    ``start_ns`` on; with ``frequency`` [Hz] also the sine's gain and phase, fitted over the
+    whole periods that follow ``start_ns + settle`` [s]."""
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    on = t_ns >= start_ns
+    error = np.asarray(reference, dtype=float)[on] - np.asarray(response, dtype=float)[on]
+    if not error.size:
+        return Tracking(math.nan, math.nan)
+    rms, peak = float(np.sqrt(np.mean(error ** 2))), float(np.max(np.abs(error)))
+    if not frequency:
+        return Tracking(rms, peak)
+    t = (t_ns - start_ns) * 1e-9
+    periods = math.floor((t[-1] - settle) * frequency)
+    if periods < 1:
+        return Tracking(rms, peak)
+    window = (t >= t[-1] - periods / frequency - 1e-12) & on
+    omega = 2.0 * math.pi * frequency
+    ref = _phasor(t[window], np.asarray(reference, dtype=float)[window], omega)
+    out = _phasor(t[window], np.asarray(response, dtype=float)[window], omega)
+    if abs(ref) == 0.0:
+        return Tracking(rms, peak)
+    ratio = out / ref
+    phase = math.degrees(math.atan2(ratio.imag, ratio.real))
+    return Tracking(rms, peak, float(abs(ratio)), phase)

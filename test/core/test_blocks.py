@@ -125,6 +125,95 @@ def test_p_controller_gain_change_takes_effect():
     assert ctrl.command(1.0, 0.0) == 120.0
 
 
+# --- reference signals -------------------------------------------------------------------
+
+def _ref(**params):
+    return StepReference({'step_time': 0.25, **params})
+
+
+def _samples(ref, seconds=3.0, rate_hz=1000.0):
+    t_ns = np.arange(int(seconds * rate_hz) + 1, dtype=np.int64) * round(1e9 / rate_hz)
+    return t_ns, np.array([ref.value(int(t)) for t in t_ns])
+
+
+def test_every_signal_is_zero_before_its_start_then_offset_plus_signal():
+    for signal in ('step', 'ramp', 'sine', 'square', 'chirp'):
+        t_ns, x = _samples(_ref(signal=signal, offset=0.1, amplitude=0.5))
+        before = t_ns < 250_000_000
+        assert np.all(x[before] == 0.0), signal
+        assert x[~before][0] == pytest.approx(0.1 + (0.5 if signal in ('step', 'square')
+                                                     else 0.0), abs=1e-15), signal
+
+
+def test_ramp_rises_at_its_rate_to_the_amplitude():
+    t_ns, x = _samples(_ref(signal='ramp', amplitude=-0.8, rate=0.5))
+    t = t_ns * 1e-9 - 0.25
+    expected = np.where(t < 0, 0.0, -np.minimum(0.8, 0.5 * np.maximum(t, 0)))
+    np.testing.assert_allclose(x, expected, rtol=0, atol=1e-15)
+    assert x[-1] == -0.8
+
+
+def test_square_has_its_period_and_duty_cycle():
+    t_ns, x = _samples(_ref(signal='square', amplitude=0.3, frequency=2.0), seconds=2.25)
+    on = x[t_ns >= 250_000_000]
+    flips = np.flatnonzero(np.diff(np.sign(on)))
+    np.testing.assert_array_equal(np.diff(flips), 250)          # half a period: 250 ticks
+    assert set(np.round(on, 12)) == {0.3, -0.3} and abs(np.mean(on)) < 1e-3
+
+
+def test_chirp_sweeps_its_frequency_linearly():
+    """Half periods between the chirp's zero crossings (located by linear interpolation)
+    give its frequency: linear from frequency to frequency_end over sweep_time, then held."""
+    rate = 2000.0
+    ref = StepReference({'step_time': 0.0, 'signal': 'chirp', 'frequency': 2.0,
+                         'frequency_end': 20.0, 'sweep_time': 3.0, 'rate_hz': rate})
+    t_ns, x = _samples(ref, seconds=4.0, rate_hz=rate)
+    t = t_ns * 1e-9
+    k = np.flatnonzero((x[:-1] < 0) != (x[1:] < 0))
+    k = k[x[k] != 0.0]
+    crossings = t[k] - x[k] * (t[k + 1] - t[k]) / (x[k + 1] - x[k])
+    mid = 0.5 * (crossings[1:] + crossings[:-1])
+    measured = 0.5 / np.diff(crossings)
+    expected = np.where(mid <= 3.0, 2.0 + 6.0 * mid, 20.0)
+    np.testing.assert_allclose(measured, expected, rtol=0.01)
+    assert len(measured) > 60
+
+
+def test_csv_trajectory_is_interpolated(tmp_path):
+    path = tmp_path / 'traj.csv'
+    path.write_text('time, position\n0.0, 0.0\n1.0, 0.5\n# a comment\n2.0, 0.5\n3.0, -0.1\n')
+    ref = _ref(signal='csv', trajectory_file=str(path))
+    # times of the file count from step_time (0.25 s)
+    table = [(0.0, 0.0), (0.25, 0.0), (0.75, 0.25), (1.25, 0.5), (2.25, 0.5), (2.75, 0.2),
+             (3.75, -0.1), (9.0, -0.1)]
+    for t, expected in table:
+        assert ref.value(round(t * 1e9)) == pytest.approx(expected, abs=1e-12), t
+
+
+@pytest.mark.parametrize('text, message', [
+    ('', 'no "time, position" rows'),
+    ('0, 0\n1\n', 'traj.csv:2'),
+    ('0, 0\n1, 1\n1, 2\n', 'does not increase'),
+    ('0, 0\n1, nan\n', 'not finite'),
+    ('time, position\nx, y\n', 'traj.csv:2'),
+])
+def test_bad_trajectory_files_are_refused_naming_the_line(tmp_path, text, message):
+    path = tmp_path / 'traj.csv'
+    path.write_text(text)
+    with pytest.raises(ParameterError, match=message):
+        _ref(signal='csv', trajectory_file=str(path))
+
+
+def test_a_refused_trajectory_keeps_the_old_signal(tmp_path):
+    ref = _ref(signal='sine')
+    with pytest.raises(ParameterError, match='cannot read'):
+        ref.set('trajectory_file', str(tmp_path / 'missing.csv'))
+    assert ref.params['trajectory_file'] == '' and ref.value(500_000_000) != 0.0
+    with pytest.raises(ParameterError, match='needs a trajectory_file'):
+        ref.set('signal', 'csv')
+    assert ref.params['signal'] == 'sine'
+
+
 # --- PID (the P controller with ki, kd) ---------------------------------------------------
 
 PID_SETS = [  # (kp, ki [1/s], kd [s], derivative_filter [s], rate_hz): not the presets'

@@ -140,3 +140,52 @@ def test_as_dict_round_trip():
     info = step_info(T, CASES['underdamped'][1])
     assert StepInfo(**info.as_dict()) == info
     assert set(info.as_dict()) == set(KEYS.values()) | {'steady_state_error', 'residual_error'}
+
+
+# --- tracking metrics ----------------------------------------------------------------------
+
+@pytest.mark.parametrize('gain, phase_deg, frequency', [(1.0, 0.0, 1.0), (0.8, -35.0, 2.5),
+                                                        (1.3, 12.0, 0.7)])
+def test_tracking_recovers_a_known_gain_and_phase(gain, phase_deg, frequency):
+    from servo_sim.core.metrics import tracking_metrics
+    t_ns = np.arange(6001, dtype=np.int64) * 1_000_000
+    t = t_ns * 1e-9 - 0.5
+    on = t >= 0
+    ref = np.where(on, 0.2 * np.sin(2 * np.pi * frequency * t), 0.0)
+    out = np.where(on, 0.2 * gain * np.sin(2 * np.pi * frequency * t + np.radians(phase_deg))
+                   + 0.01 * np.exp(-t * 3) * on, 0.0)    # a decaying transient
+    got = tracking_metrics(t_ns, ref, out, start_ns=500_000_000, frequency=frequency,
+                           settle=2.5)
+    assert got.gain == pytest.approx(gain, abs=1e-4)
+    assert got.phase_deg == pytest.approx(phase_deg, abs=0.01)
+    error = (ref - out)[on]
+    assert got.rms_error == pytest.approx(float(np.sqrt(np.mean(error ** 2))), rel=1e-12)
+    assert got.max_error == pytest.approx(float(np.max(np.abs(error))), rel=1e-12)
+
+
+@pytest.mark.parametrize('frequency', [0.5, 1.0, 3.0])
+def test_sine_gain_and_phase_of_the_linear_loop_are_python_controls(frequency):
+    """The linear ideal of full_kp30_sine, simulated by the engine, against python-control's
+    closed loop of the same parameters: ZOH plant (c2d) under the P law, at e^{j w Ts}."""
+    import cmath
+    import control
+    from servo_sim.cli.report import tracking_of
+    from servo_sim.core.engine import simulate
+    from servo_sim.figures import linear_ideal_config
+    from servo_sim.presets import load
+    config = linear_ideal_config(load('full_kp30_sine')[1])
+    config['step_reference']['frequency'] = frequency
+    p, c = config['plant'], config['p_controller']
+    inertia = p['rotor_inertia'] + p['load_inertia'] / p['gear_ratio'] ** 2
+    damping = p['rotor_damping'] + p['load_damping'] / p['gear_ratio'] ** 2
+    km, ke = p['torque_constant'], p['back_emf_constant']
+    motor = np.polyadd(np.polymul([p['armature_inductance'], p['armature_resistance']],
+                                  [inertia, damping]), [km * ke])
+    plant = control.tf([km / p['gear_ratio']], np.polymul([1, 0], motor))
+    ts = 1e-3
+    g = control.c2d(plant, ts, 'zoh')
+    loop = c['kp'] * c['input_gain'] * g / (1 + c['kp'] * c['feedback_gain'] * g)
+    h = complex(loop(cmath.exp(2j * np.pi * frequency * ts)))
+    got = tracking_of(simulate(config))
+    assert got.gain == pytest.approx(abs(h), abs=1e-6)
+    assert got.phase_deg == pytest.approx(np.degrees(cmath.phase(h)), abs=1e-4)
