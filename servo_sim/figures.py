@@ -16,6 +16,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from servo_sim.core.blocks import FrictionCompensator
 from servo_sim.core.engine import Trace, simulate
 from servo_sim.core.metrics import StepInfo
 from servo_sim.core.plant import drive_voltage
@@ -33,6 +34,7 @@ COMPARISON_FILES = {
     'fig6': 'fig6_friction.png',
     'fig8': 'fig8_backlash.png',
     'fig9': 'fig9_full.png',
+    'dither': 'dither_friction.png',
 }
 #: Per-bag figure file name (inside the bag directory).
 RESPONSE_FILE = 'response.png'
@@ -144,8 +146,11 @@ def signals(trace: Trace) -> Signals:
                else command)
     comp = trace.config.get(FRICTION_COMPENSATOR, {})
     added = command - np.asarray(trace['u_lead'], dtype=float)
+    if comp and comp.get('dither.amplitude'):
+        block = FrictionCompensator(comp)
+        added = added - np.array([block.dither(int(t)) for t in trace.t_ns])
     estimate = None
-    if comp and (comp.get('enabled') or np.any(np.abs(added) > 0)):
+    if comp and (comp.get('enabled') or np.any(np.abs(added) > 1e-12)):
         estimate = added * comp['torque_constant'] / comp['armature_resistance']
     return Signals(command, voltage, np.asarray(trace['current'], dtype=float), estimate)
 

@@ -371,6 +371,13 @@ _FRICTION_COMP = (
           choices=('command', 'back_emf_corrected')),
     _f('velocity_deadband', 0.01, 'rad/s', 'sign(omega) = 0 for |omega| <= this (rotor '
        'shaft velocity from the encoder estimate).', low=0.0),
+    _f('dither.amplitude', 0.0, 'V', 'Amplitude A of a dither added to the drive command, '
+       'A w(f t_k) at the tick\'s sim time t_k (0: none); added whether or not the '
+       'compensation is enabled.', low=0.0),
+    _f('dither.frequency', 50.0, 'Hz', 'Dither frequency f; below the loop\'s Nyquist rate '
+       'rate_hz / 2.', low=0.0, low_open=True),
+    Param('dither.shape', str, 'sine', '', 'Dither waveform w: sine sin(2 pi x) or a '
+          'triangle of the same phase and peak.', choices=('sine', 'triangle')),
     *(replace(p, shares=p.name, description=f'{p.description[:-1]} the compensator assumes '
               f'(experiment and the launch file: the plant\'s, unless set here).')
       for p in (_R, _KM, _KE, _GR)),
@@ -556,6 +563,13 @@ def check_node(node: str, values: Mapping[str, Value]) -> None:
     at start-up and on every change)."""
     if node == PLANT and values.get('use_sim_time') and values.get('mode') == 'realtime':
         raise ParameterError(PLANT_SIM_TIME_REALTIME)
+    if (node == FRICTION_COMPENSATOR and 'dither.frequency' in values and 'rate_hz' in values
+            and values['dither.frequency'] >= values['rate_hz'] / 2):
+        raise ParameterError(
+            f"parameter 'friction_compensator.dither.frequency': "
+            f"{format_value(values['dither.frequency'])} is not allowed with rate_hz "
+            f"{format_value(values['rate_hz'])}; expected below the Nyquist rate "
+            f"{format_value(values['rate_hz'] / 2)} [Hz]")
     if node == STEP_REFERENCE and 'trajectory_file' in values and (
             values.get('signal') == 'csv' or values['trajectory_file']):
         from servo_sim.core.blocks import read_trajectory   # blocks imports this module

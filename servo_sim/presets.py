@@ -11,7 +11,8 @@ from servo_sim.params import LOOP_NODES, RECORDER, SCHEMA, Config, FileConfig, r
 
 #: Presets in the order of the paper's figures (SPEC §4), then the ones beyond the paper.
 PRESETS = ('linear', 'saturation', 'friction', 'friction_compensated', 'backlash',
-           'backlash_compensated', 'full_kp10', 'full_kp30', 'full_kp30_sine')
+           'backlash_compensated', 'full_kp10', 'full_kp30', 'full_kp30_sine',
+           'friction_dither')
 
 
 def config_dir() -> Path:

@@ -226,7 +226,8 @@ def test_missing_file_is_a_parameter_error(tmp_path):
 
 
 PRESETS = ['linear', 'saturation', 'friction', 'friction_compensated', 'backlash',
-           'backlash_compensated', 'full_kp10', 'full_kp30', 'full_kp30_sine']
+           'backlash_compensated', 'full_kp10', 'full_kp30', 'full_kp30_sine',
+           'friction_dither']
 
 
 @pytest.mark.parametrize('preset', PRESETS)
@@ -244,6 +245,7 @@ def test_preset_loads(preset):
     ('full_kp10', 'p_controller', 'kp', 10.0),
     ('full_kp30', 'p_controller', 'kp', 30.0),
     ('full_kp30_sine', 'step_reference', 'signal', 'sine'),
+    ('friction_dither', 'friction_compensator', 'dither.amplitude', 4.0),
     ('full_kp30', 'lead_compensator', 'enabled', True),
     ('full_kp30', 'friction_compensator', 'enabled', True),
     ('linear', 'plant', 'friction.model', 'none'),

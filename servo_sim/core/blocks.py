@@ -266,6 +266,7 @@ class FrictionCompensator(Block):
     and the output is u_in + M* R_a/K_m [V].  sign(omega) is 0 within
     +-``velocity_deadband`` (rotor shaft), so a resting joint (LuGre presliding creep of
     micro-rad/s) does not chatter the estimate.  Disabled it passes u_in and freezes z.
+    A dither (``dither.*``, :meth:`dither`) is added to the output either way.
     """
 
     node = FRICTION_COMPENSATOR
@@ -286,9 +287,27 @@ class FrictionCompensator(Block):
             else 0.0
         self._ts = self.ts_ns * 1e-9
         self._deadband = p['velocity_deadband']
+        self._dither = p['dither.amplitude']
+        self._dither_f = p['dither.frequency']
+        self._triangle = p['dither.shape'] == 'triangle'
 
-    def update(self, u_in: float, omega_load: float) -> float:
-        """Compensated drive command [V]."""
+    def dither(self, t_ns: int) -> float:
+        """The dither at sim time ``t_ns`` [ns]: A sin(2 pi f t), or the triangle of the same
+        phase and peak [V]; 0 without one."""
+        if not self._dither:
+            return 0.0
+        x = self._dither_f * (t_ns * 1e-9)
+        if self._triangle:
+            return self._dither * (4.0 * abs((x - 0.25) % 1.0 - 0.5) - 1.0)
+        return self._dither * math.sin(2.0 * math.pi * x)
+
+    def update(self, u_in: float, omega_load: float, t_ns: int = 0) -> float:
+        """Drive command [V]: compensated (when enabled) plus the dither at ``t_ns``."""
+        if self._dither:
+            return self._compensate(u_in, omega_load) + self.dither(t_ns)
+        return self._compensate(u_in, omega_load)
+
+    def _compensate(self, u_in: float, omega_load: float) -> float:
         if not self._on:
             return u_in
         omega = omega_load * self._gear

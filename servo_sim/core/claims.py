@@ -48,9 +48,14 @@ BACKLASH_MIN_RESIDUAL = 0.005
 #: backlash_compensated (Fig. 8b, "error gone"): below 0.001 rad = 5 % of D.
 BACKLASH_COMPENSATED_MAX_RESIDUAL = 0.001
 
+#: friction_dither (beyond the paper, which names dither as a remedy): the residual error
+#: (which includes the ripple the dither leaves at the load) must drop below the same 30 %
+#: of the uncompensated steady-state error that the adaptive compensator has to reach
+DITHER_MAX_RESIDUAL_RATIO = 0.3
+
 #: Presets the claims read.
 PRESETS = ('linear', 'saturation', 'friction', 'friction_compensated', 'backlash',
-           'backlash_compensated', 'full_kp10', 'full_kp30')
+           'backlash_compensated', 'full_kp10', 'full_kp30', 'friction_dither')
 
 
 class Claim(NamedTuple):
@@ -147,6 +152,17 @@ def gain_shortens_settling(kp10: StepInfo, kp30: StepInfo) -> Claim:
                  f'settling K_P=30 {ts30:.3f} s (< K_P=10 {ts10:.3f} s)')
 
 
+def dither_reduces_friction_error(friction: StepInfo, dithered: StepInfo) -> Claim:
+    """Beyond the paper: a dither on the drive command breaks the stiction band, so the
+    friction's error is mostly gone and the load does not hunt (residual, ripple
+    included)."""
+    sse0, res = abs(friction.steady_state_error), dithered.residual_error
+    limit = DITHER_MAX_RESIDUAL_RATIO * sse0
+    return Claim('friction_dither: error mostly gone with a dither', bool(res < limit),
+                 f'residual {res:.4f} rad (< {limit:.4f} = {DITHER_MAX_RESIDUAL_RATIO} x '
+                 f'|sse| of friction {sse0:.4f})')
+
+
 #: claim -> (presets it needs, whether it takes runs (True) or StepInfo (False), function)
 CLAIMS: tuple[tuple[tuple[str, ...], bool, Callable[..., Claim]], ...] = (
     (('linear', 'saturation'), True, saturation_delays),
@@ -155,6 +171,7 @@ CLAIMS: tuple[tuple[tuple[str, ...], bool, Callable[..., Claim]], ...] = (
     (('backlash',), False, backlash_error),
     (('backlash_compensated',), False, backlash_compensation),
     (('full_kp10', 'full_kp30'), False, gain_shortens_settling),
+    (('friction', 'friction_dither'), False, dither_reduces_friction_error),
 )
 
 

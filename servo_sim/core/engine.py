@@ -81,7 +81,7 @@ class Loop:
         ref = b[STEP_REFERENCE].value(t_ns)
         u_c = b[P_CONTROLLER].command(ref, meas)
         u_l = b[LEAD_COMPENSATOR].update(u_c)
-        u_d = b[FRICTION_COMPENSATOR].update(u_l, vel)
+        u_d = b[FRICTION_COMPENSATOR].update(u_l, vel, t_ns)
         return (ref, p.theta_s, p.omega_s, p.theta_m, p.omega_m, p.i, meas, vel, u_c, u_l, u_d)
 
 

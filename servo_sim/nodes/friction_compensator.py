@@ -35,7 +35,7 @@ class FrictionCompensatorNode(BlockNode):
     def compute(self, stamp_ns: int, command: JointStateData,
                 measured: JointStateData) -> bytes:
         return self.command(stamp_ns, self.block.update(command.effort[0],
-                                                        measured.velocity[0]))
+                                                        measured.velocity[0], stamp_ns))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -524,3 +524,43 @@ def test_command_estimate_is_biased_by_back_emf(inductance):
     # and against the corrected variant over the same first 0.2 s
     good, _, _ = friedland_park_run('back_emf_corrected', inductance, seconds=0.2)
     assert np.abs(good[100:] - A_COULOMB).max() < 0.005 < 0.3 < np.abs(err[100:200]).min()
+
+
+# --- dither -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize('shape, t_ms, expected', [
+    ('sine', 0, 0.0), ('sine', 5, 2.0), ('sine', 10, 0.0), ('sine', 15, -2.0),
+    ('sine', 2.5, 2.0 * math.sin(math.pi / 4)),
+    ('triangle', 0, 0.0), ('triangle', 2.5, 1.0), ('triangle', 5, 2.0),
+    ('triangle', 10, 0.0), ('triangle', 15, -2.0), ('triangle', 17.5, -1.0),
+    ('triangle', 20, 0.0),
+])
+def test_dither_waveforms(shape, t_ms, expected):
+    """50 Hz: peak at a quarter period (5 ms); the triangle is linear between."""
+    comp = FrictionCompensator({'dither.amplitude': 2.0, 'dither.frequency': 50.0,
+                                'dither.shape': shape})
+    assert comp.dither(round(t_ms * 1e6)) == pytest.approx(expected, abs=1e-12)
+    # added to the output whether the compensation is enabled or not
+    assert comp.update(1.5, 0.0, round(t_ms * 1e6)) == pytest.approx(1.5 + expected, abs=1e-12)
+
+
+def test_no_dither_leaves_the_output_bit_for_bit():
+    rng = np.random.default_rng(8)
+    plain = FrictionCompensator({'enabled': True})
+    zero = FrictionCompensator({'enabled': True, 'dither.amplitude': 0.0,
+                                'dither.frequency': 123.0})
+    for k, (u, w) in enumerate(rng.normal(size=(300, 2)).tolist()):
+        assert plain.update(u, w) == zero.update(u, w, k * 1_000_000)
+
+
+@pytest.mark.parametrize('rate_hz, frequency, ok', [
+    (1000.0, 499.0, True), (1000.0, 500.0, False), (500.0, 300.0, False)])
+def test_dither_frequency_must_stay_below_nyquist(rate_hz, frequency, ok):
+    from servo_sim.params import check_node, defaults
+    values = {**defaults(FRICTION_COMPENSATOR), 'rate_hz': rate_hz,
+              'dither.frequency': frequency}
+    if ok:
+        check_node(FRICTION_COMPENSATOR, values)
+    else:
+        with pytest.raises(ParameterError, match='Nyquist'):
+            check_node(FRICTION_COMPENSATOR, values)

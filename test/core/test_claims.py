@@ -34,6 +34,7 @@ CLAIM_NAMES = [
     'backlash: steady-state error',
     'backlash_compensated: error gone',
     'full: settling shorter at K_P = 30',
+    'friction_dither: error mostly gone with a dither',
 ]
 
 
@@ -68,7 +69,23 @@ BASE = StepInfo(rise_time=0.2, settling_time=0.5, settling_min=0.9, settling_max
                 steady_state_value=1.0, steady_state_error=0.0, residual_error=0.0)
 
 
+def test_the_dither_claim_fails_without_the_dither(runs):
+    """The friction_dither preset with its amplitude at 0 is the friction loop: the claim
+    then fails, on the same threshold."""
+    config = load_config(CONFIG_DIR / 'friction_dither.yaml')
+    config['friction_compensator']['dither.amplitude'] = 0.0
+    off = simulate(config)
+    np.testing.assert_array_equal(off['theta_s'], runs['friction']['theta_s'])
+    outcome = C.check_claims({'friction': runs['friction'], 'friction_dither': off})
+    assert [(c.name, c.passed) for c in outcome if 'dither' in c.name] == [
+        ('friction_dither: error mostly gone with a dither', False)]
+
+
 @pytest.mark.parametrize('func, infos, passed', [
+    (C.dither_reduces_friction_error, [replace(BASE, steady_state_error=0.05),
+                                       replace(BASE, residual_error=0.01)], True),
+    (C.dither_reduces_friction_error, [replace(BASE, steady_state_error=0.05),
+                                       replace(BASE, residual_error=0.02)], False),
     (C.friction_error, [replace(BASE, steady_state_error=0.05)], True),
     (C.friction_error, [replace(BASE, steady_state_error=-0.05)], True),
     (C.friction_error, [replace(BASE, steady_state_error=0.02)], False),
