@@ -35,6 +35,8 @@ COMPARISON_FILES = {
     'fig8': 'fig8_backlash.png',
     'fig9': 'fig9_full.png',
     'dither': 'dither_friction.png',
+    'dead_zone': 'dead_zone.png',
+    'encoder': 'encoder_limit_cycle.png',
 }
 #: Per-bag figure file name (inside the bag directory).
 RESPONSE_FILE = 'response.png'
@@ -146,9 +148,15 @@ def signals(trace: Trace) -> Signals:
                else command)
     comp = trace.config.get(FRICTION_COMPENSATOR, {})
     added = command - np.asarray(trace['u_lead'], dtype=float)
-    if comp and comp.get('dither.amplitude'):
+    if comp and (comp.get('dither.amplitude') or comp.get('dead_zone_inverse.half_width')):
         block = FrictionCompensator(comp)
-        added = added - np.array([block.dither(int(t)) for t in trace.t_ns])
+        w, band = comp['dead_zone_inverse.half_width'], comp['dead_zone_inverse.band']
+        before = command   # the command before the dead-zone inverse
+        if w:
+            before = np.where(np.abs(command) < band + w, command * band / (band + w),
+                              command - w * np.sign(command))
+        added = before - np.asarray(trace['u_lead'], dtype=float) - np.array(
+            [block.dither(int(t)) for t in trace.t_ns])
     estimate = None
     if comp and (comp.get('enabled') or np.any(np.abs(added) > 1e-12)):
         estimate = added * comp['torque_constant'] / comp['armature_resistance']

@@ -378,6 +378,12 @@ _FRICTION_COMP = (
        'rate_hz / 2.', low=0.0, low_open=True),
     Param('dither.shape', str, 'sine', '', 'Dither waveform w: sine sin(2 pi x) or a '
           'triangle of the same phase and peak.', choices=('sine', 'triangle')),
+    _f('dead_zone_inverse.half_width', 0.0, 'V', 'Inverse of a drive dead zone of this half '
+       'width (0: none), the last stage of the drive command: u + half_width sign(u) (u = 0 '
+       'stays 0).', low=0.0),
+    _f('dead_zone_inverse.band', 0.0, 'V', 'Smoothing of the inverse: within +-band of 0 '
+       'the jump is a straight line through 0 (0: the exact inverse, a jump at 0).',
+       low=0.0),
     *(replace(p, shares=p.name, description=f'{p.description[:-1]} the compensator assumes '
               f'(experiment and the launch file: the plant\'s, unless set here).')
       for p in (_R, _KM, _KE, _GR)),

@@ -12,7 +12,9 @@ from servo_sim.params import LOOP_NODES, RECORDER, SCHEMA, Config, FileConfig, r
 #: Presets in the order of the paper's figures (SPEC §4), then the ones beyond the paper.
 PRESETS = ('linear', 'saturation', 'friction', 'friction_compensated', 'backlash',
            'backlash_compensated', 'full_kp10', 'full_kp30', 'full_kp30_sine',
-           'friction_dither')
+           'friction_dither', 'dead_zone', 'dead_zone_compensated', 'encoder_limit_cycle')
+#: The paper's own presets (its Figs. 3, 6, 8, 9).
+PAPER_PRESETS = PRESETS[:8]
 
 
 def config_dir() -> Path:
@@ -65,4 +67,5 @@ def run_nodes() -> tuple[str, ...]:
     return LOOP_NODES + (RECORDER,)
 
 
-__all__ = ['PRESETS', 'config_dir', 'load', 'params_file_text', 'read', 'resolve', 'run_nodes']
+__all__ = ['PAPER_PRESETS', 'PRESETS', 'config_dir', 'load', 'params_file_text', 'read',
+           'resolve', 'run_nodes']

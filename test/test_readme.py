@@ -44,7 +44,7 @@ def test_experiments_tables_are_generated_from_the_committed_bags():
     text = (ROOT / 'docs' / 'experiments.md').read_text()
     block = _block(text, report.MARKDOWN_BEGIN, report.MARKDOWN_END)
     assert block == report.markdown_tables(recordings, claims)
-    assert len(claims) == 7 and block.count('| PASS |') == 7
+    assert len(claims) == 10 and block.count('| PASS |') == 10
 
 
 def test_speed_tables_are_generated_from_the_committed_figures():

@@ -266,7 +266,8 @@ class FrictionCompensator(Block):
     and the output is u_in + M* R_a/K_m [V].  sign(omega) is 0 within
     +-``velocity_deadband`` (rotor shaft), so a resting joint (LuGre presliding creep of
     micro-rad/s) does not chatter the estimate.  Disabled it passes u_in and freezes z.
-    A dither (``dither.*``, :meth:`dither`) is added to the output either way.
+    A dither (``dither.*``, :meth:`dither`) is added to the output either way, and a dead-zone
+    inverse (``dead_zone_inverse.*``, :meth:`dead_zone_inverse`) is the last stage.
     """
 
     node = FRICTION_COMPENSATOR
@@ -290,6 +291,18 @@ class FrictionCompensator(Block):
         self._dither = p['dither.amplitude']
         self._dither_f = p['dither.frequency']
         self._triangle = p['dither.shape'] == 'triangle'
+        self._dz = p['dead_zone_inverse.half_width']
+        self._dz_band = p['dead_zone_inverse.band']
+
+    def dead_zone_inverse(self, u: float) -> float:
+        """u + w sign(u) [V] for a dead zone of half width w; within +-band of 0 the line
+        u (band + w) / band instead of the jump; u unchanged without one."""
+        w, band = self._dz, self._dz_band
+        if not w or u == 0.0:
+            return u
+        if abs(u) < band:
+            return u * (band + w) / band
+        return u + w if u > 0.0 else u - w
 
     def dither(self, t_ns: int) -> float:
         """The dither at sim time ``t_ns`` [ns]: A sin(2 pi f t), or the triangle of the same
@@ -302,10 +315,12 @@ class FrictionCompensator(Block):
         return self._dither * math.sin(2.0 * math.pi * x)
 
     def update(self, u_in: float, omega_load: float, t_ns: int = 0) -> float:
-        """Drive command [V]: compensated (when enabled) plus the dither at ``t_ns``."""
+        """Drive command [V]: compensated (when enabled), plus the dither at ``t_ns`` [ns],
+        through the dead-zone inverse."""
+        u = self._compensate(u_in, omega_load)
         if self._dither:
-            return self._compensate(u_in, omega_load) + self.dither(t_ns)
-        return self._compensate(u_in, omega_load)
+            u += self.dither(t_ns)
+        return self.dead_zone_inverse(u) if self._dz else u
 
     def _compensate(self, u_in: float, omega_load: float) -> float:
         if not self._on:

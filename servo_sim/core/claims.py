@@ -53,9 +53,21 @@ BACKLASH_COMPENSATED_MAX_RESIDUAL = 0.001
 #: of the uncompensated steady-state error that the adaptive compensator has to reach
 DITHER_MAX_RESIDUAL_RATIO = 0.3
 
+#: dead_zone (beyond the paper): a drive dead zone of +-2 V stops the P loop once
+#: K_P K_T |error| < 2 V, i.e. 0.05 rad short at 40 V/rad; 0.03 rad is "considerable", as for
+#: friction.  dead_zone_compensated: the exact inverse leaves the linear loop, below 0.001 rad
+DEAD_ZONE_MIN_SSE = 0.03
+DEAD_ZONE_COMPENSATED_MAX_RESIDUAL = 0.001
+#: encoder_limit_cycle (beyond the paper): over the last third of the run the load swings by
+#: more than 0.005 rad peak to peak (a fifth of the 0.0245 rad count, 25 times what the same
+#: loop shows with the ideal encoder) and crosses its mean at least 8 times (4 periods)
+LIMIT_CYCLE_MIN_PTP = 0.005
+LIMIT_CYCLE_MIN_CROSSINGS = 8
+
 #: Presets the claims read.
 PRESETS = ('linear', 'saturation', 'friction', 'friction_compensated', 'backlash',
-           'backlash_compensated', 'full_kp10', 'full_kp30', 'friction_dither')
+           'backlash_compensated', 'full_kp10', 'full_kp30', 'friction_dither', 'dead_zone',
+           'dead_zone_compensated', 'encoder_limit_cycle')
 
 
 class Claim(NamedTuple):
@@ -163,6 +175,42 @@ def dither_reduces_friction_error(friction: StepInfo, dithered: StepInfo) -> Cla
                  f'|sse| of friction {sse0:.4f})')
 
 
+def dead_zone_error(dead_zone: StepInfo) -> Claim:
+    """Beyond the paper: a drive dead zone leaves a steady-state error."""
+    sse = abs(dead_zone.steady_state_error)
+    return Claim('dead_zone: steady-state error', bool(sse > DEAD_ZONE_MIN_SSE),
+                 f'|sse| {sse:.4f} rad (> {DEAD_ZONE_MIN_SSE} rad)')
+
+
+def dead_zone_compensation(compensated: StepInfo) -> Claim:
+    """Beyond the paper: the dead-zone inverse removes that error."""
+    res = compensated.residual_error
+    return Claim('dead_zone_compensated: error gone with the inverse',
+                 bool(res < DEAD_ZONE_COMPENSATED_MAX_RESIDUAL),
+                 f'residual {res:.5f} rad (< {DEAD_ZONE_COMPENSATED_MAX_RESIDUAL} rad)')
+
+
+def _swing(run: Any) -> tuple[float, int]:
+    """Peak-to-peak [rad] and crossings of its mean of theta_s over the last third."""
+    _, _, theta = _arrays(run)
+    tail = theta[-max(len(theta) // 3, 2):]
+    x = tail - tail.mean()
+    return float(np.ptp(tail)), int(np.count_nonzero((x[:-1] < 0) != (x[1:] < 0)))
+
+
+def coarse_encoder_limit_cycle(ideal: Any, coarse: Any) -> Claim:
+    """Beyond the paper: the Fig. 8b loop hunts in a limit cycle with a coarse encoder, not
+    with the ideal one."""
+    ptp0, _ = _swing(ideal)
+    ptp, crossings = _swing(coarse)
+    passed = bool(ptp > LIMIT_CYCLE_MIN_PTP and crossings >= LIMIT_CYCLE_MIN_CROSSINGS
+                  and ptp0 < LIMIT_CYCLE_MIN_PTP)
+    return Claim('encoder_limit_cycle: a coarse encoder makes the loop hunt', passed,
+                 f'last third: {ptp:.4f} rad peak to peak (> {LIMIT_CYCLE_MIN_PTP}), '
+                 f'{crossings} mean crossings (>= {LIMIT_CYCLE_MIN_CROSSINGS}); ideal encoder '
+                 f'{ptp0:.5f} rad (< {LIMIT_CYCLE_MIN_PTP})')
+
+
 #: claim -> (presets it needs, whether it takes runs (True) or StepInfo (False), function)
 CLAIMS: tuple[tuple[tuple[str, ...], bool, Callable[..., Claim]], ...] = (
     (('linear', 'saturation'), True, saturation_delays),
@@ -172,6 +220,9 @@ CLAIMS: tuple[tuple[tuple[str, ...], bool, Callable[..., Claim]], ...] = (
     (('backlash_compensated',), False, backlash_compensation),
     (('full_kp10', 'full_kp30'), False, gain_shortens_settling),
     (('friction', 'friction_dither'), False, dither_reduces_friction_error),
+    (('dead_zone',), False, dead_zone_error),
+    (('dead_zone_compensated',), False, dead_zone_compensation),
+    (('backlash_compensated', 'encoder_limit_cycle'), True, coarse_encoder_limit_cycle),
 )
 
 

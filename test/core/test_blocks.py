@@ -564,3 +564,26 @@ def test_dither_frequency_must_stay_below_nyquist(rate_hz, frequency, ok):
     else:
         with pytest.raises(ParameterError, match='Nyquist'):
             check_node(FRICTION_COMPENSATOR, values)
+
+
+# --- dead-zone inverse ------------------------------------------------------------------
+
+@pytest.mark.parametrize('w, band, u, expected', [
+    (2.0, 0.0, 0.0, 0.0), (2.0, 0.0, 1e-9, 2.0 + 1e-9), (2.0, 0.0, -3.0, -5.0),
+    (2.0, 0.5, 0.25, 1.25), (2.0, 0.5, -0.5, -2.5), (2.0, 0.5, 1.0, 3.0),
+    (0.0, 0.0, 1.5, 1.5),
+])
+def test_dead_zone_inverse_table(w, band, u, expected):
+    comp = FrictionCompensator({'dead_zone_inverse.half_width': w,
+                                'dead_zone_inverse.band': band})
+    assert comp.update(u, 0.0) == pytest.approx(expected, abs=1e-15)
+
+
+@pytest.mark.parametrize('w', [0.3, 2.0, 7.5])
+def test_dead_zone_inverse_undoes_the_plants_dead_zone(w):
+    """Through the plant's own dead zone (servo_sim.core.plant.dead_zone) the exact inverse
+    gives back every command."""
+    from servo_sim.core.plant import dead_zone
+    comp = FrictionCompensator({'dead_zone_inverse.half_width': w})
+    for u in np.linspace(-10, 10, 401).tolist():
+        assert dead_zone(comp.update(u, 0.0), w) == pytest.approx(u, abs=1e-12)

@@ -35,6 +35,9 @@ CLAIM_NAMES = [
     'backlash_compensated: error gone',
     'full: settling shorter at K_P = 30',
     'friction_dither: error mostly gone with a dither',
+    'dead_zone: steady-state error',
+    'dead_zone_compensated: error gone with the inverse',
+    'encoder_limit_cycle: a coarse encoder makes the loop hunt',
 ]
 
 
@@ -67,6 +70,17 @@ def test_claims_accept_plain_mappings(runs):
 BASE = StepInfo(rise_time=0.2, settling_time=0.5, settling_min=0.9, settling_max=1.0,
                 overshoot=0.0, undershoot=0.0, peak=1.0, peak_time=0.6,
                 steady_state_value=1.0, steady_state_error=0.0, residual_error=0.0)
+
+
+def test_the_limit_cycle_claim_fails_with_the_ideal_encoder(runs):
+    outcome = C.coarse_encoder_limit_cycle(runs['backlash_compensated'],
+                                           runs['backlash_compensated'])
+    assert not outcome.passed, outcome.numbers
+
+
+def test_the_dead_zone_claims_fail_where_their_effect_is_absent(runs):
+    assert not C.dead_zone_error(C.metrics_of(runs['linear'])).passed
+    assert not C.dead_zone_compensation(C.metrics_of(runs['dead_zone'])).passed
 
 
 def test_the_dither_claim_fails_without_the_dither(runs):

@@ -25,7 +25,7 @@ from servo_sim.cli.experiment import stop_processes
 from servo_sim.cli.soak import tick_topics
 from servo_sim.core.engine import Change, simulate
 from servo_sim.params import defaults
-from servo_sim.presets import PRESETS, run_nodes
+from servo_sim.presets import PAPER_PRESETS, PRESETS, run_nodes
 
 from graph_support import (alive, assert_every_tick_once, children_of, exe, loop_stamps,
                            node_under_test, run_experiment)
@@ -43,7 +43,7 @@ def _assert_equals_engine(bag: Path, changes: tuple[Change, ...] = ()) -> None:
                                    atol=EXACT, err_msg=signal_name)
 
 
-@pytest.mark.parametrize('preset', PRESETS)
+@pytest.mark.parametrize('preset', PAPER_PRESETS)   # the others: in one process, below
 def test_separate_processes_equal_engine(preset, ros_env, tmp_path):
     out = tmp_path / preset
     done = run_experiment([preset, '--out', str(out), '--duration', '1.2'], ros_env)
