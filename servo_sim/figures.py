@@ -37,6 +37,7 @@ COMPARISON_FILES = {
     'dither': 'dither_friction.png',
     'dead_zone': 'dead_zone.png',
     'encoder': 'encoder_limit_cycle.png',
+    'disturbance': 'disturbance.png',
 }
 #: Per-bag figure file name (inside the bag directory).
 RESPONSE_FILE = 'response.png'

@@ -275,6 +275,21 @@ _PLANT = (
     _b('dead_zone.enabled', False, 'Dead zone of the drive input.'),
     _f('dead_zone.half_width', 0.5, 'V', 'Drive inputs within +-half_width give zero voltage.',
        low=0.0),
+    Param('disturbance.signal', str, 'none', '', 'A generated resistant moment on the rotor '
+          'shaft, added to load_torque and the disturbance topic, a function of the tick\'s '
+          'sim time held over the tick (exact and deterministic in lockstep): none; step A '
+          'from disturbance.time; impulse A for disturbance.width from then; sine A sin(2 pi '
+          'f t\'); csv: the (time, moment) rows of disturbance.file, time from '
+          'disturbance.time, interpolated linearly.',
+          choices=('none', 'step', 'impulse', 'sine', 'csv')),
+    _f('disturbance.amplitude', 0.0, 'N*m', 'Amplitude A of the generated moment (rotor '
+       'shaft; positive resists positive motion).'),
+    _f('disturbance.time', 1.0, 's', 'Start of the generated moment; 0 before.', low=0.0),
+    _f('disturbance.width', 0.01, 's', 'Duration of the impulse.', low=0.0, low_open=True),
+    _f('disturbance.frequency', 1.0, 'Hz', 'Frequency of the sine.', low=0.0),
+    Param('disturbance.file', str, '', '', 'csv: a file of rows "time, moment" (time [s] '
+          'from disturbance.time, increasing; moment [N*m]); a first row that is not numbers '
+          'is a header.'),
     Param('substeps', int, 1, 'per tick', 'Integrator sub-steps per tick (equal parts of the '
           'tick Ts).', low=1, high=10000),
     _f('duration', 0.0, 's', 'Stop advancing after this much sim time (0: never); a change '
@@ -576,6 +591,11 @@ def check_node(node: str, values: Mapping[str, Value]) -> None:
             f"{format_value(values['dither.frequency'])} is not allowed with rate_hz "
             f"{format_value(values['rate_hz'])}; expected below the Nyquist rate "
             f"{format_value(values['rate_hz'] / 2)} [Hz]")
+    if node == PLANT and 'disturbance.file' in values and (
+            values.get('disturbance.signal') == 'csv' or values['disturbance.file']):
+        from servo_sim.core.blocks import read_trajectory   # blocks imports this module
+        read_trajectory(str(values['disturbance.file']), parameter='plant.disturbance.file',
+                        signal='plant.disturbance.signal')
     if node == STEP_REFERENCE and 'trajectory_file' in values and (
             values.get('signal') == 'csv' or values['trajectory_file']):
         from servo_sim.core.blocks import read_trajectory   # blocks imports this module

@@ -12,7 +12,8 @@ from servo_sim.params import LOOP_NODES, RECORDER, SCHEMA, Config, FileConfig, r
 #: Presets in the order of the paper's figures (SPEC §4), then the ones beyond the paper.
 PRESETS = ('linear', 'saturation', 'friction', 'friction_compensated', 'backlash',
            'backlash_compensated', 'full_kp10', 'full_kp30', 'full_kp30_sine',
-           'friction_dither', 'dead_zone', 'dead_zone_compensated', 'encoder_limit_cycle')
+           'friction_dither', 'dead_zone', 'dead_zone_compensated', 'encoder_limit_cycle',
+           'disturbance', 'disturbance_compensated')
 #: The paper's own presets (its Figs. 3, 6, 8, 9).
 PAPER_PRESETS = PRESETS[:8]
 

@@ -227,7 +227,8 @@ def test_missing_file_is_a_parameter_error(tmp_path):
 
 PRESETS = ['linear', 'saturation', 'friction', 'friction_compensated', 'backlash',
            'backlash_compensated', 'full_kp10', 'full_kp30', 'full_kp30_sine',
-           'friction_dither', 'dead_zone', 'dead_zone_compensated', 'encoder_limit_cycle']
+           'friction_dither', 'dead_zone', 'dead_zone_compensated', 'encoder_limit_cycle',
+           'disturbance', 'disturbance_compensated']
 
 
 @pytest.mark.parametrize('preset', PRESETS)
@@ -249,6 +250,8 @@ def test_preset_loads(preset):
     ('dead_zone', 'plant', 'dead_zone.half_width', 2.0),
     ('dead_zone_compensated', 'friction_compensator', 'dead_zone_inverse.half_width', 2.0),
     ('encoder_limit_cycle', 'encoder', 'counts_per_revolution', 256),
+    ('disturbance', 'plant', 'disturbance.signal', 'step'),
+    ('disturbance_compensated', 'friction_compensator', 'enabled', True),
     ('full_kp30', 'lead_compensator', 'enabled', True),
     ('full_kp30', 'friction_compensator', 'enabled', True),
     ('linear', 'plant', 'friction.model', 'none'),

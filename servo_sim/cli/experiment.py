@@ -40,8 +40,8 @@ from typing import Any
 
 from servo_sim.bag.metadata import METADATA_FILE
 from servo_sim.bag.writer import remove_bag
-from servo_sim.cli.report import (metrics_table as report_table, tracking_of, tracking_text,
-                                  write_metrics)
+from servo_sim.cli.report import (metrics_table as report_table, rejection_of,
+                                  rejection_text, tracking_of, tracking_text, write_metrics)
 from servo_sim.core.engine import duration_ticks
 from servo_sim.core.metrics import StepInfo, step_metrics
 from servo_sim.errors import BagExistsError, ExperimentError, ParameterError, ServoSimError
@@ -826,7 +826,7 @@ class Runner:
         metrics = step_metrics(trace.t_ns, trace['reference'], trace['theta_s'])
         verdict = None if self.lockstep else self._verdict()
         write_metrics(self.out, self.name, len(trace), metrics, wall_s=wall, realtime=verdict,
-                      tracking=tracking_of(trace))
+                      tracking=tracking_of(trace), rejection=rejection_of(trace))
         loop_s = self._loop_end - self._loop_start if self._loop_end else 0.0
         drain_s = max(0.0, self._done_at - self._loop_end) if self._loop_end else 0.0
         return Result(self.name, self.out, len(trace), wall, metrics, trace, loop_s=loop_s,
@@ -937,6 +937,9 @@ def main(argv: list[str] | None = None) -> int:
         if tracking is not None:
             frequency = runner.config[STEP_REFERENCE]['frequency']
             print(f'{name}: {tracking_text(tracking, frequency)}')
+        rejection = rejection_of(result.trace)
+        if rejection is not None:
+            print(f'{name}: {rejection_text(rejection)}')
         if not runner.lockstep:
             late = _realtime_verdict(name, result.realtime, allow_late=args.allow_late)
             if late:

@@ -15,7 +15,8 @@ import numpy as np
 
 from servo_sim.errors import ParameterError
 from servo_sim.params import (ENCODER, FRICTION_COMPENSATOR, LEAD_COMPENSATOR, P_CONTROLLER,
-                              STEP_REFERENCE, Value, defaults, seconds_to_ns, tick_ns, validate)
+                              PLANT, STEP_REFERENCE, Value, defaults, seconds_to_ns, tick_ns,
+                              validate)
 
 
 def sign(x: float) -> float:
@@ -130,17 +131,18 @@ class StepReference(Block):
         return float(np.interp(t, times, positions))
 
 
-def read_trajectory(path: str) -> tuple[np.ndarray, np.ndarray]:
-    """(times [s], positions [rad]) of a trajectory CSV file (``time, position`` rows; a
-    first row that is not numbers is a header); ParameterError naming the file and line."""
+def read_trajectory(path: str, *, parameter: str = 'step_reference.trajectory_file',
+                    signal: str = 'step_reference.signal') -> tuple[np.ndarray, np.ndarray]:
+    """(times [s], values) of a CSV file of ``time, value`` rows (a first row that is not
+    numbers is a header; ``#`` comments); ParameterError naming the file and line, or the
+    ``parameter`` the file comes from."""
     if not path:
-        raise ParameterError("parameter 'step_reference.signal': 'csv' needs a "
-                             "trajectory_file")
+        raise ParameterError(f"parameter '{signal}': 'csv' needs a file in {parameter}")
     rows = []
     try:
         lines = Path(path).read_text().splitlines()
     except (OSError, UnicodeDecodeError) as err:
-        raise ParameterError(f"parameter 'step_reference.trajectory_file': {path!r}: cannot "
+        raise ParameterError(f"parameter '{parameter}': {path!r}: cannot "
                              f"read it ({getattr(err, 'strerror', None) or err})") from err
     for number, line in enumerate(lines, 1):
         if not line.strip() or line.lstrip().startswith('#'):
@@ -165,6 +167,47 @@ def read_trajectory(path: str) -> tuple[np.ndarray, np.ndarray]:
         raise ParameterError(f'{path}: no "time, position" rows')
     data = np.array(rows)
     return data[:, 0].copy(), data[:, 1].copy()
+
+
+class DisturbanceGenerator(Block):
+    """The plant's generated resistant moment [N*m] at tick t_k (``disturbance.*``): 0
+    before ``disturbance.time``, then a step, an impulse of ``disturbance.width``, a sine or
+    a CSV series at t' = t_k - disturbance.time.  Held over the tick like the drive command,
+    a pure function of the stamp."""
+
+    node = PLANT
+
+    def _derive(self) -> None:
+        p = self.params
+        self._signal = p['disturbance.signal']
+        self._amplitude = p['disturbance.amplitude']
+        self._start_ns = seconds_to_ns(p['disturbance.time'])
+        self._width_ns = seconds_to_ns(p['disturbance.width'])
+        self._series = None
+        if self._signal == 'csv' or p['disturbance.file']:
+            self._series = read_trajectory(p['disturbance.file'],
+                                           parameter='plant.disturbance.file',
+                                           signal='plant.disturbance.signal')
+
+    @property
+    def active(self) -> bool:
+        """Whether there is a generated moment at all."""
+        return self._signal != 'none'
+
+    def value(self, t_ns: int) -> float:
+        """The moment [N*m] over the tick that starts at ``t_ns`` [ns]."""
+        if self._signal == 'none' or t_ns < self._start_ns:
+            return 0.0
+        if self._signal == 'step':
+            return self._amplitude
+        if self._signal == 'impulse':
+            return self._amplitude if t_ns < self._start_ns + self._width_ns else 0.0
+        t = (t_ns - self._start_ns) * 1e-9
+        if self._signal == 'sine':
+            return self._amplitude * math.sin(2.0 * math.pi * self.params['disturbance.frequency']
+                                              * t)
+        times, values = self._series
+        return float(np.interp(t, times, values))
 
 
 class PController(Block):

@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from servo_sim.core.blocks import (Encoder, FrictionCompensator, LeadCompensator, PController,
-                                   StepReference)
+from servo_sim.core.blocks import (DisturbanceGenerator, Encoder, FrictionCompensator,
+                                   LeadCompensator, PController, StepReference)
 from servo_sim.core.plant import Plant
 from servo_sim.params import (ENCODER, EXPERIMENT, FRICTION_COMPENSATOR, LEAD_COMPENSATOR,
                               P_CONTROLLER, PLANT, STEP_REFERENCE, Config, Value, build_config,
@@ -69,10 +69,14 @@ class Loop:
             FRICTION_COMPENSATOR: FrictionCompensator(config[FRICTION_COMPENSATOR]),
         }
         self.ts_ns = tick_ns(config[PLANT]['rate_hz'])
+        #: the plant's generated disturbance moment (plant parameters disturbance.*)
+        self.disturbance = DisturbanceGenerator(config[PLANT])
 
     def set(self, node: str, name: str, value: Value) -> None:
         """Change a parameter of one node (validated)."""
         (self.plant if node == PLANT else self.blocks[node]).set(name, value)
+        if node == PLANT and name.startswith('disturbance.'):
+            self.disturbance.set(name, value)
 
     def tick(self, t_ns: int) -> tuple[float, ...]:
         """Compute tick t_ns from the plant's current state; returns one row of SIGNALS."""
@@ -114,6 +118,9 @@ def simulate(config: Config | Mapping[str, Mapping[str, Any]] | None = None, *,
         row = loop.tick(k * ts)
         rows[k] = row
         if k < n:
-            plant.advance(row[-1], ts)
+            if loop.disturbance.active:
+                plant.advance(row[-1], ts, loop.disturbance.value(k * ts))
+            else:
+                plant.advance(row[-1], ts)
     signals = {name: rows[:, j].copy() for j, name in enumerate(SIGNALS)}
     return Trace(t_ns=t_ns, signals=signals, config=config)

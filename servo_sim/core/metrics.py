@@ -151,3 +151,39 @@ def tracking_metrics(t_ns: np.ndarray, reference: np.ndarray, response: np.ndarr
     ratio = out / ref
     phase = math.degrees(math.atan2(ratio.imag, ratio.real))
     return Tracking(rms, peak, float(abs(ratio)), phase)
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """How the load angle answers a disturbance that starts at t_d: the largest deviation
+    |theta_s - theta_s(t_d)| after it [rad] and when [s after t_d], the deviation at the last
+    tick [rad], and the recovery time [s after t_d]: from when on theta_s stays within
+    ``band`` [rad] of its last value (nan if it never does)."""
+
+    peak_deviation: float
+    peak_time: float
+    final_deviation: float
+    recovery_time: float
+
+    def as_dict(self) -> dict[str, float]:
+        """Field name -> value (SI)."""
+        return asdict(self)
+
+
+def rejection_metrics(t_ns: np.ndarray, response: np.ndarray, *, start_ns: int,
+                      band: float) -> Rejection:
+    """:class:`Rejection` of ``response`` (per tick, times [ns]) to a disturbance starting
+    at ``start_ns``; ``band`` [rad] is the recovery band around the final value."""
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    y = np.asarray(response, dtype=float)
+    after = np.flatnonzero(t_ns >= start_ns)
+    if not after.size:
+        return Rejection(math.nan, math.nan, math.nan, math.nan)
+    k0 = int(after[0])
+    deviation = y[k0:] - y[k0]
+    j = int(np.argmax(np.abs(deviation)))
+    t = (t_ns[k0:] - t_ns[k0]) * 1e-9
+    outside = np.flatnonzero(np.abs(y[k0:] - y[-1]) > band)
+    recovery = 0.0 if not outside.size else (
+        float(t[outside[-1] + 1]) if outside[-1] + 1 < len(t) else math.nan)
+    return Rejection(float(abs(deviation[j])), float(t[j]), float(deviation[-1]), recovery)

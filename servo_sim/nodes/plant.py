@@ -30,6 +30,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from servo_sim.core.blocks import DisturbanceGenerator
 from servo_sim.core.cdr import (decode_joint_state, encode_clock, joint_state_decoder,
                                 joint_state_encoder)
 from servo_sim.core.plant import Plant
@@ -62,6 +63,7 @@ class PlantNode(Node):
         self.params = SchemaParameters(self, PLANT, on_change=self._set)
         values = self.params.values
         self.plant = Plant(values)
+        self.generator = DisturbanceGenerator(values)   # disturbance.* (exact per tick)
         self.ts_ns = tick_ns(values['rate_hz'])
         self.total_ticks = self._ticks_of(values['duration'])
         self.lockstep = values['mode'] == 'lockstep'
@@ -143,6 +145,15 @@ class PlantNode(Node):
                 self._emit()
         else:
             self.plant.set(name, value)
+            if name.startswith('disturbance.'):
+                self.generator.set(name, value)
+
+    def _moment(self) -> float:
+        """The extra resistant moment over tick k [N*m]: the disturbance topic's latest value
+        plus the generated one (disturbance.*) at t_k."""
+        if self.generator.active:
+            return self.disturbance + self.generator.value(self.k * self.ts_ns)
+        return self.disturbance
 
     def _ticks_of(self, duration: float) -> int:
         """Ticks in ``duration`` [s] of sim time (0: run until stopped)."""
@@ -254,7 +265,7 @@ class PlantNode(Node):
             self.params.apply_pending()
         if self._past_end():
             return  # a shorter duration, set at run time: no tick past it
-        self.plant.advance(volts, self.ts_ns, self.disturbance)
+        self.plant.advance(volts, self.ts_ns, self._moment())
         self.k += 1
         if self.k == self._hold_at:
             self._hold()
@@ -352,7 +363,7 @@ class PlantNode(Node):
             self.params.apply_pending()
             if self._past_end():
                 break  # a shorter duration, set at run time
-            self.plant.advance(self._command(now), period, self.disturbance)
+            self.plant.advance(self._command(now), period, self._moment())
             self.k += 1
             self._published_at[self.k] = clock()
             if len(self._published_at) > _WINDOW:

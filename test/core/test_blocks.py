@@ -209,7 +209,7 @@ def test_a_refused_trajectory_keeps_the_old_signal(tmp_path):
     with pytest.raises(ParameterError, match='cannot read'):
         ref.set('trajectory_file', str(tmp_path / 'missing.csv'))
     assert ref.params['trajectory_file'] == '' and ref.value(500_000_000) != 0.0
-    with pytest.raises(ParameterError, match='needs a trajectory_file'):
+    with pytest.raises(ParameterError, match='needs a file in step_reference.trajectory_file'):
         ref.set('signal', 'csv')
     assert ref.params['signal'] == 'sine'
 
@@ -587,3 +587,45 @@ def test_dead_zone_inverse_undoes_the_plants_dead_zone(w):
     comp = FrictionCompensator({'dead_zone_inverse.half_width': w})
     for u in np.linspace(-10, 10, 401).tolist():
         assert dead_zone(comp.update(u, 0.0), w) == pytest.approx(u, abs=1e-12)
+
+
+# --- generated disturbance ---------------------------------------------------------------
+
+def _gen(**params):
+    from servo_sim.core.blocks import DisturbanceGenerator
+    return DisturbanceGenerator({'disturbance.time': 1.0, 'disturbance.amplitude': 0.3,
+                                 **params})
+
+
+@pytest.mark.parametrize('signal, t, expected', [
+    ('none', 2.0, 0.0), ('step', 0.999, 0.0), ('step', 1.0, 0.3), ('step', 9.0, 0.3),
+    ('impulse', 0.999, 0.0), ('impulse', 1.0, 0.3), ('impulse', 1.009, 0.3),
+    ('impulse', 1.010, 0.0), ('sine', 1.125, 0.3), ('sine', 1.375, -0.3), ('sine', 0.5, 0.0),
+])
+def test_disturbance_signals(signal, t, expected):
+    gen = _gen(**{'disturbance.signal': signal, 'disturbance.width': 0.01,
+                  'disturbance.frequency': 2.0})
+    assert gen.value(round(t * 1e9)) == pytest.approx(expected, abs=1e-12)
+
+
+def test_disturbance_from_a_file(tmp_path):
+    path = tmp_path / 'moment.csv'
+    path.write_text('0, 0\n0.5, 0.2\n1.0, -0.1\n')
+    gen = _gen(**{'disturbance.signal': 'csv', 'disturbance.file': str(path)})
+    for t, expected in ((0.5, 0.0), (1.0, 0.0), (1.25, 0.1), (1.75, 0.05), (3.0, -0.1)):
+        assert gen.value(round(t * 1e9)) == pytest.approx(expected, abs=1e-12), t
+    with pytest.raises(ParameterError, match='needs a file in plant.disturbance.file'):
+        _gen(**{'disturbance.signal': 'csv'})
+
+
+def test_a_generated_step_is_a_load_torque_change_at_its_tick():
+    """The engine with disturbance.signal step at 2.5 s = the same loop with load_torque set
+    at tick 2500 (Change): the moment is held over the tick that starts at t_k."""
+    from servo_sim.core.engine import Change, simulate
+    from servo_sim.presets import load
+    config = load('disturbance_compensated')[1]
+    generated = simulate(config, ticks=3000)
+    config['plant']['disturbance.signal'] = 'none'
+    changed = simulate(config, ticks=3000, changes=[Change(2500, 'plant', 'load_torque', 0.4)])
+    np.testing.assert_array_equal(generated['theta_s'], changed['theta_s'])
+    assert np.max(np.abs(generated['theta_s'][2500:] - generated['theta_s'][2500])) > 0.01

@@ -189,3 +189,20 @@ def test_sine_gain_and_phase_of_the_linear_loop_are_python_controls(frequency):
     got = tracking_of(simulate(config))
     assert got.gain == pytest.approx(abs(h), abs=1e-6)
     assert got.phase_deg == pytest.approx(np.degrees(cmath.phase(h)), abs=1e-4)
+
+
+def test_rejection_metrics_of_a_known_response():
+    """theta = 1 until 2 s, then 1 - 0.05 (1 - exp(-(t-2)/0.1)) + a 0.01 overshoot bump."""
+    from servo_sim.core.metrics import rejection_metrics
+    t_ns = np.arange(5001, dtype=np.int64) * 1_000_000
+    t = t_ns * 1e-9
+    d = np.clip(t - 2.0, 0.0, None)
+    y = 1.0 - 0.05 * (1 - np.exp(-d / 0.1)) - 0.02 * np.sin(np.pi * np.clip(d / 0.4, 0, 1))
+    got = rejection_metrics(t_ns, y, start_ns=2_000_000_000, band=0.02)
+    k = int(np.argmax(np.abs(y - 1.0)))
+    assert got.peak_deviation == pytest.approx(abs(y[k] - 1.0), abs=1e-15)
+    assert got.peak_time == pytest.approx(t[k] - 2.0, abs=1e-12)
+    assert got.final_deviation == pytest.approx(y[-1] - 1.0, abs=1e-15)
+    outside = np.flatnonzero(np.abs(y - y[-1]) > 0.02)
+    assert got.recovery_time == pytest.approx(t[outside[-1] + 1] - 2.0, abs=1e-12)
+    assert 0.05 < got.recovery_time < 0.5
