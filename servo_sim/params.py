@@ -338,8 +338,10 @@ _STEP = (
           'ramp A, reached at rate; sine A sin(2 pi f t\'); square A sign(sin(2 pi f t\')); '
           'chirp A sin(phase) with the frequency swept linearly from frequency to '
           'frequency_end over sweep_time, then held; csv: the (time, position) rows of '
-          'trajectory_file, interpolated linearly. Plus offset.',
-          choices=('step', 'ramp', 'sine', 'square', 'chirp', 'csv')),
+          'trajectory_file, interpolated linearly; topic: the newest '
+          'trajectory_msgs/JointTrajectory on joint_trajectory, its points interpolated '
+          'linearly from its header stamp (0: from step_time). Plus offset.',
+          choices=('step', 'ramp', 'sine', 'square', 'chirp', 'csv', 'topic')),
     _f('offset', 0.0, 'rad', 'Added to the signal from step_time on.'),
     _f('rate', 1.0, 'rad/s', 'Slope of the ramp (a rate-limited step to amplitude).', low=0.0,
        low_open=True),

@@ -90,6 +90,18 @@ class StepReference(Block):
 
     node = STEP_REFERENCE
 
+    def __init__(self, params: Mapping[str, Value] | None = None) -> None:
+        #: ``signal: topic``: (times [s], positions [rad], start [ns]) of the newest
+        #: trajectory (:meth:`follow`), None before one arrives
+        self.received: tuple[np.ndarray, np.ndarray, int] | None = None
+        super().__init__(params)
+
+    def follow(self, times: np.ndarray, positions: np.ndarray, start_ns: int) -> None:
+        """Follow a received trajectory: ``positions`` [rad] at ``times`` [s] from
+        ``start_ns`` [ns] (0: from step_time); it replaces the one before."""
+        self.received = (np.asarray(times, dtype=float), np.asarray(positions, dtype=float),
+                         int(start_ns))
+
     def _derive(self) -> None:
         p = self.params
         self._step_ns = seconds_to_ns(p['step_time'])
@@ -102,6 +114,14 @@ class StepReference(Block):
 
     def value(self, t_ns: int) -> float:
         """Reference angle [rad] at sim time ``t_ns`` [ns]."""
+        if self._signal == 'topic':
+            if self.received is None:
+                return 0.0
+            times, positions, start_ns = self.received
+            start_ns = start_ns or self._step_ns
+            if t_ns < start_ns:
+                return 0.0
+            return self._offset + float(np.interp((t_ns - start_ns) * 1e-9, times, positions))
         if t_ns < self._step_ns:
             return 0.0
         if self._signal == 'step':
@@ -129,6 +149,34 @@ class StepReference(Block):
             return a * math.sin(2.0 * math.pi * cycles)
         times, positions = self._trajectory
         return float(np.interp(t, times, positions))
+
+
+def trajectory_points(joint_names: list[str], joint: str,
+                      points: list[tuple[float, list[float]]]) -> tuple[np.ndarray, np.ndarray]:
+    """(times [s], positions [rad]) of ``joint`` in a joint trajectory: ``joint_names`` and
+    its points as (time_from_start [s], positions); a trajectory of one unnamed joint is
+    taken as it is.  MessageError naming what is wrong."""
+    from servo_sim.errors import MessageError
+    if joint in joint_names:
+        index = joint_names.index(joint)
+    elif not joint_names:
+        index = 0
+    else:
+        raise MessageError(f'joint {joint!r} is not among its joint_names {joint_names}')
+    if not points:
+        raise MessageError('no points')
+    times, positions = [], []
+    for k, (t, values) in enumerate(points):
+        if index >= len(values):
+            raise MessageError(f'point {k} has no position for joint {joint!r}')
+        x = float(values[index])
+        if not (math.isfinite(t) and math.isfinite(x)):
+            raise MessageError(f'point {k}: time {t!r} or position {x!r} is not finite')
+        if times and t <= times[-1]:
+            raise MessageError(f'point {k}: time_from_start {t:g} s does not increase')
+        times.append(float(t))
+        positions.append(x)
+    return np.array(times), np.array(positions)
 
 
 def read_trajectory(path: str, *, parameter: str = 'step_reference.trajectory_file',

@@ -164,10 +164,12 @@ class BlockNode(Node):
         except (MessageError, IndexError) as err:
             reject(self, topic, err)
             return
-        self._publish(out)
+        if out is not None:   # None: the node answers this tick later itself
+            self._publish(out)
 
-    def compute(self, stamp_ns: int, *inputs: JointStateData) -> bytes:
-        """Return the serialized output message of the tick stamped ``stamp_ns`` [ns]."""
+    def compute(self, stamp_ns: int, *inputs: JointStateData) -> bytes | None:
+        """Return the serialized output message of the tick stamped ``stamp_ns`` [ns] (None:
+        the node publishes it later itself)."""
         raise NotImplementedError
 
     def command(self, stamp_ns: int, volts: float) -> bytes:
