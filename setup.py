@@ -20,6 +20,7 @@ CONSOLE_SCRIPTS = (
     'experiment = servo_sim.cli.experiment:main',
     'report = servo_sim.cli.report:main',
     'reindex = servo_sim.cli.reindex:main',
+    'verify = servo_sim.cli.verify:main',
     'servo_benchmark = servo_sim.cli.benchmark:main',
 )
 

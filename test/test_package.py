@@ -28,7 +28,7 @@ SOURCE_ITEMS = ('package.xml', 'setup.py', 'setup.cfg', 'README.md', 'resource',
 LAUNCHED_NODES = {'plant', 'encoder', 'step_reference', 'p_controller', 'lead_compensator',
                   'friction_compensator', 'recorder'}
 REQUIRED_EXECUTABLES = LAUNCHED_NODES | {'replay', 'experiment', 'report', 'reindex',
-                                         'servo_benchmark'}
+                                         'verify', 'servo_benchmark'}
 
 
 def _literal(path, name):

@@ -277,7 +277,7 @@ def executable(name: str) -> list[str]:
     found = shutil.which(name)
     if found:
         return [found]
-    package = 'cli' if name in ('experiment', 'report', 'reindex') else 'nodes'
+    package = 'cli' if name in ('experiment', 'report', 'reindex', 'verify') else 'nodes'
     return [sys.executable, '-m', f'servo_sim.{package}.{name}']
 
 
