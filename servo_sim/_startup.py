@@ -34,7 +34,7 @@ from typing import Any
 EXECUTABLES = frozenset((
     'plant', 'encoder', 'step_reference', 'p_controller', 'lead_compensator',
     'friction_compensator', 'recorder', 'replay', 'experiment', 'report', 'reindex',
-    'servo_benchmark'))
+    'verify', 'servo_benchmark'))
 
 
 def started_as_executable(argv: list[str] | None = None) -> bool:

@@ -391,8 +391,8 @@ _FRICTION_COMP = (
     _f('dither.amplitude', 0.0, 'V', 'Amplitude A of a dither added to the drive command, '
        'A w(f t_k) at the tick\'s sim time t_k (0: none); added whether or not the '
        'compensation is enabled.', low=0.0),
-    _f('dither.frequency', 50.0, 'Hz', 'Dither frequency f; below the loop\'s Nyquist rate '
-       'rate_hz / 2.', low=0.0, low_open=True),
+    _f('dither.frequency', 50.0, 'Hz', 'Dither frequency f; with an amplitude, below the '
+       'loop\'s Nyquist rate rate_hz / 2.', low=0.0, low_open=True),
     Param('dither.shape', str, 'sine', '', 'Dither waveform w: sine sin(2 pi x) or a '
           'triangle of the same phase and peak.', choices=('sine', 'triangle')),
     _f('dead_zone_inverse.half_width', 0.0, 'V', 'Inverse of a drive dead zone of this half '
@@ -587,6 +587,7 @@ def check_node(node: str, values: Mapping[str, Value]) -> None:
     if node == PLANT and values.get('use_sim_time') and values.get('mode') == 'realtime':
         raise ParameterError(PLANT_SIM_TIME_REALTIME)
     if (node == FRICTION_COMPENSATOR and 'dither.frequency' in values and 'rate_hz' in values
+            and values.get('dither.amplitude', 1.0)
             and values['dither.frequency'] >= values['rate_hz'] / 2):
         raise ParameterError(
             f"parameter 'friction_compensator.dither.frequency': "

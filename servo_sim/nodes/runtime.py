@@ -134,8 +134,10 @@ class SchemaParameters:
         self._started = True
 
     def _refusal(self, parameters: Sequence[rclpy.Parameter]) -> str:
-        """Why the schema refuses this change ('' if it accepts it)."""
+        """Why the schema refuses this change ('' if it accepts it), checked together with
+        the changes accepted but not applied yet (they apply at the next tick)."""
         values = dict(self.values)
+        values.update(self.pending)
         for parameter in parameters:
             spec = self._specs.get(parameter.name)
             if spec is None:

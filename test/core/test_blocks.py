@@ -553,12 +553,13 @@ def test_no_dither_leaves_the_output_bit_for_bit():
         assert plain.update(u, w) == zero.update(u, w, k * 1_000_000)
 
 
-@pytest.mark.parametrize('rate_hz, frequency, ok', [
-    (1000.0, 499.0, True), (1000.0, 500.0, False), (500.0, 300.0, False)])
-def test_dither_frequency_must_stay_below_nyquist(rate_hz, frequency, ok):
+@pytest.mark.parametrize('rate_hz, frequency, amplitude, ok', [
+    (1000.0, 499.0, 1.0, True), (1000.0, 500.0, 1.0, False), (500.0, 300.0, 1.0, False),
+    (50.0, 50.0, 0.0, True)])   # no dither: its frequency does not matter
+def test_dither_frequency_must_stay_below_nyquist(rate_hz, frequency, amplitude, ok):
     from servo_sim.params import check_node, defaults
     values = {**defaults(FRICTION_COMPENSATOR), 'rate_hz': rate_hz,
-              'dither.frequency': frequency}
+              'dither.frequency': frequency, 'dither.amplitude': amplitude}
     if ok:
         check_node(FRICTION_COMPENSATOR, values)
     else:

@@ -116,6 +116,11 @@ def _get(node: Any, spin: Any, target: str, name: str) -> Any:
         node.destroy_client(client)
 
 
+#: (node, parameter, choice) -> the parameter that must name a file before that choice
+NEEDS = {('step_reference', 'signal', 'csv'): 'trajectory_file',
+         ('plant', 'disturbance.signal', 'csv'): 'disturbance.file'}
+
+
 def _edges(param: Param) -> list[Any]:
     """Valid values at the edges: the closed, finite ends of the range, every choice."""
     values: list[Any] = list(param.choices)
@@ -136,6 +141,8 @@ def test_invalid_values_at_run_time_are_refused_and_change_nothing(
         node, ros_env, tmp_path, faults):
     from servo_sim.cli.experiment import set_remote_parameter
     target = f'/{node}'
+    trajectory = tmp_path / 'series.csv'    # a valid file for the choices that need one
+    trajectory.write_text('0, 0\n1, 0.5\n')
     with node_under_test([exe(node), '--ros-args', *_quiet(node, tmp_path)],
                          ros_env) as under:
         client, spin = under.client, under.spinner.spin
@@ -167,6 +174,10 @@ def test_invalid_values_at_run_time_are_refused_and_change_nothing(
             if param.read_only:
                 continue
             for value in _edges(param) + [param.default]:
+                companion = NEEDS.get((node, param.name, value))
+                if companion:   # a choice that needs another parameter set first
+                    assert set_remote_parameter(client, target, companion, str(trajectory),
+                                                spin=spin, clients=clients) == ''
                 reason = set_remote_parameter(client, target, param.name, value, spin=spin,
                                               clients=clients)
                 assert reason == '', (param.name, value, reason)
