@@ -17,6 +17,7 @@ a set-valued (implicit) force at the end-of-step velocity, so sticking is exact.
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from collections.abc import Mapping
 from typing import Any
 
@@ -232,6 +233,9 @@ def _apply(phi: tuple[float, ...], gam: tuple[float, ...], x: tuple[float, float
 #: switch; ``action`` names the switch (see :meth:`Plant._switch`).
 _Event = tuple[float, float, float, str]
 _State = tuple[float, float, float, float]
+#: A refined LuGre piece: its start state, u [V], M_r [N*m], limiter mode, length [s] and its
+#: accepted steps (length [s], end state), in time order.
+_Dense = tuple[_State, float, float, int, float, list[tuple[float, _State]]]
 
 
 def _bounded(z: float, zmax: float) -> float:
@@ -281,6 +285,10 @@ class Plant:
         self.u_a = 0.0
         self._lim = 0    # current limiter: 0 free, +-1 held at +-limit
         self._slip = 0   # static Coulomb model: 0 stuck, +-1 sliding that way
+        # the accepted LuGre steps of the last refined piece (see :meth:`_lugre`)
+        self._leaves: list[tuple[float, _State]] | None = None
+        self._dense: _Dense | None = None
+        self._dense_times: list[float] | None = None
 
     def set(self, name: str, value: Value) -> None:
         """Change one parameter (validated); takes effect at the next ``advance``."""
@@ -309,8 +317,12 @@ class Plant:
         self._substeps = p['substeps']
         # modes with located switches: the current limiter, the static Coulomb model
         self._hybrid = self._imax > 0.0 or model == _COULOMB
+        # partial LuGre flows are asked for (reversals, located switches): keep the steps
+        self._dense_wanted = self._hybrid or self._backlash >= 0.0
+        self._dense = None
         self._maps: dict[int, Propagators] = {}
         self._level_cache: dict[tuple[float, bool], list[tuple[float, ...]]] = {}
+        self._node_maps: dict[tuple[float, bool], _Map] = {}
         # sliding fast path threshold [rad/s] (0: off, e.g. without a Stribeck curve scale)
         self._w_fast = _FAST_SLIDING * self._wsk if self._a0 + self._a1 > 0.0 else 0.0
 
@@ -453,6 +465,10 @@ class Plant:
         mode = 1 if self._lim else 0
         whole = tau == maps.h
         if self._model == _LUGRE:
+            dense = self._dense
+            if (not whole and dense is not None and dense[0] == x and dense[1] == u
+                    and dense[2] == m_r and dense[3] == mode and tau <= dense[4]):
+                return self._inside(maps, dense, tau)
             return self._lugre(maps, mode, x, u, m_r, None if whole else tau)
         if self._model == _COULOMB:
             slip = self._slip
@@ -470,6 +486,22 @@ class Plant:
         else:
             phi, gam = maps.at(mode, tau)
         return _apply(phi, gam, x, u, m_r)
+
+    def _inside(self, maps: Propagators, dense: _Dense, tau: float) -> _State:
+        """The LuGre state ``tau`` [s] into a refined piece: integrated from the last of its
+        accepted steps that ends before tau (their end times are summed once, when needed)."""
+        times = self._dense_times
+        if times is None:
+            times, t = [0.0], 0.0
+            for step, _ in dense[5][:-1]:
+                t += step
+                times.append(t)
+            self._dense_times = times
+        k = bisect_right(times, tau) - 1
+        x0 = dense[0] if k == 0 else dense[5][k - 1][1]
+        if times[k] == tau:
+            return x0
+        return self._lugre(maps, dense[3], x0, dense[1], dense[2], tau - times[k], False)
 
     def _rates(self, x: _State, u: float, m_r: float) -> tuple[float, float]:
         """(di/dt [A/s], domega/dt [rad/s^2]) of the present modes at x."""
@@ -694,7 +726,7 @@ class Plant:
     # -- LuGre -------------------------------------------------------------------------------
 
     def _lugre(self, maps: Propagators, mode: int, x: _State, u: float, m_r: float,
-               span: float | None = None) -> _State:
+               span: float | None = None, record: bool = True) -> _State:
         """LuGre sub-step (over ``span`` [s] instead when given: a piece between switches).
 
         Fast sliding (|omega| >= 20 omega_sk on both ends, same sign): the bristles sit at
@@ -702,7 +734,9 @@ class Plant:
         g(omega) = alpha_0 within alpha_1 e^-20, so M_f = alpha_0 sign(omega) + alpha_2 omega
         and the exact linear map integrates the step.  Otherwise: implicit midpoint with exact
         bristle relaxation, refined by step doubling until the local error on theta_m is
-        below ``_TOL_THETA`` [rad].
+        below ``_TOL_THETA`` [rad].  The accepted steps are kept (``record``) so that a state
+        inside the piece (a reversal, a switch) is integrated from the last of them before it,
+        not from x again (:meth:`_flow`).
         """
         h = maps.h if span is None else span
         w0 = x[1]
@@ -717,14 +751,26 @@ class Plant:
                 return x1[0], w1, x1[2], s * g / self._lam0
         limited = mode == 1
         levels = self._levels(h, limited, cache=span is None)
-        return self._refine(x, u, m_r, levels, 0, limited)
+        if not (record and self._dense_wanted):
+            return self._refine(x, u, m_r, levels, 0, limited)
+        leaves: list[tuple[float, _State]] = []
+        self._leaves = leaves
+        try:
+            x1 = self._refine(x, u, m_r, levels, 0, limited)
+        finally:
+            self._leaves = None
+        self._dense = (x, u, m_r, mode, h, leaves)
+        self._dense_times = None
+        return x1
 
     def _levels(self, h: float, limited: bool, cache: bool = True) -> list[tuple[float, ...]]:
         """The constants of :meth:`_midpoint` for steps h / 2**depth, depth 0 .. _MAX_DEPTH + 1
         (computed once per sub-step length and limiter state; not kept for a piece between
         switches, ``cache`` False): (h [s], 2J/h, 2L/h, 2L/h + R, d2, lambda_0 h, K_m, K_e,
         lambda_0, lambda_1, alpha_0, alpha_1, omega_sk, L > 0, fixed-point tolerance,
-        slow-sliding threshold squared, bristle bound (alpha_0 + alpha_1) / lambda_0)."""
+        slow-sliding threshold squared, bristle bound (alpha_0 + alpha_1) / lambda_0, the speed
+        [rad/s] from which a step of h takes the fast-sliding map (inf unless its relaxation
+        a*h >= 30 and ``cache``))."""
         key = (h, limited)
         levels = self._level_cache.get(key) if cache else None
         if levels is None:
@@ -732,34 +778,66 @@ class Plant:
             j, l_a, r, c, km, ke, lam0 = (self._j, self._l, self._r, self._c, self._km,
                                           self._ke, self._lam0)
             slow2 = (_SLOW_SLIDING * self._wsk) ** 2
+            zmax = (self._a0 + self._a1) / lam0
             for _ in range(_MAX_DEPTH + 2):
                 jh = 2.0 * j / h
                 q = 2.0 * l_a / h
                 d1 = q + r
                 d2 = jh + c if limited else jh + c + km * ke / d1
+                fast = (self._w_fast if cache and self._w_fast > 0.0
+                        and lam0 * self._w_fast / (self._a0 + self._a1) * h >= 30.0
+                        else math.inf)
                 levels.append((h, jh, q, d1, d2, lam0 * h, km, ke, lam0, self._lam1,
                                self._a0, self._a1, self._wsk, l_a > 0.0, _FP_TOL / h,
-                               slow2, (self._a0 + self._a1) / lam0))
+                               slow2, zmax, fast))
                 h = 0.5 * h
             if cache:
                 self._level_cache[key] = levels
         return levels
+
+    def _fast_step(self, x: _State, u: float, m_r: float, h: float,
+                   limited: bool) -> _State | None:
+        """A step of h [s] (a cached level's) in fast sliding (:meth:`_lugre`), or None if
+        |omega| falls below 20 omega_sk by its end."""
+        key = (h, limited)
+        hit = self._node_maps.get(key)
+        if hit is None:
+            hit = self._node_maps[key] = Propagators(self, h).at(1 if limited else 0, h)
+        fast, w0 = self._w_fast, x[1]
+        s = 1.0 if w0 > 0.0 else -1.0
+        x1 = _apply(hit[0], hit[1], x, u, m_r + s * self._a0)
+        w1 = x1[1]
+        if s * w1 < fast:
+            return None
+        g = self._a0 + self._a1 * math.exp(-abs(w1) / self._wsk)
+        return x1[0], w1, x1[2], s * g / self._lam0
 
     def _refine(self, x: tuple[float, float, float, float], u: float, m_r: float,
                 levels: list[tuple[float, ...]], depth: int, limited: bool,
                 full: tuple[float, float, float, float] | None = None
                 ) -> tuple[float, float, float, float]:
         """Step ``levels[depth]`` from ``x``: one step against two half steps; accept
-        (extrapolated) if they agree on theta_m within _TOL_THETA, else refine each half."""
+        (extrapolated) if they agree on theta_m within _TOL_THETA, else refine each half.
+        Below the sub-step, a step that slides fast throughout takes the exact map
+        (:meth:`_fast_step`)."""
         step, halves = levels[depth], levels[depth + 1]
+        if depth and abs(x[1]) >= step[17]:
+            x1 = self._fast_step(x, u, m_r, step[0], limited)
+            if x1 is not None:   # sliding fast over the whole step: the exact map
+                if self._leaves is not None:
+                    self._leaves.append((step[0], x1))
+                return x1
         if full is None:
             full = self._midpoint(x, u, m_r, step, limited)
         first = self._midpoint(x, u, m_r, halves, limited)
         half = self._midpoint(first, u, m_r, halves, limited)
         if depth >= _MAX_DEPTH or abs(full[2] - half[2]) < _TOL_THETA:
             z = _bounded((4.0 * half[3] - full[3]) / 3.0, step[16])   # extrapolated too
-            return ((4.0 * half[0] - full[0]) / 3.0, (4.0 * half[1] - full[1]) / 3.0,
-                    (4.0 * half[2] - full[2]) / 3.0, z)
+            out = ((4.0 * half[0] - full[0]) / 3.0, (4.0 * half[1] - full[1]) / 3.0,
+                   (4.0 * half[2] - full[2]) / 3.0, z)
+            if self._leaves is not None:
+                self._leaves.append((step[0], out))
+            return out
         mid = self._refine(x, u, m_r, levels, depth + 1, limited, first)
         return self._refine(mid, u, m_r, levels, depth + 1, limited)
 
@@ -770,7 +848,7 @@ class Plant:
         armature current is held at the limit when ``limited``."""
         i0, w0, th0, z0 = x
         (h, jh, q, d1, d2, lam0_h, km, ke, lam0, lam1, a0, a1, wsk, inductive, fp_tol,
-         slow2, zmax) = step
+         slow2, zmax, _fast) = step
         if limited:
             p2 = jh * w0 - m_r + km * i0
         else:
