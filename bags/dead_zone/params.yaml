@@ -33,6 +33,13 @@
     dead_zone:
       enabled: true
       half_width: 2.0
+    disturbance:
+      signal: none
+      amplitude: 0.0
+      time: 1.0
+      width: 0.01
+      frequency: 1.0
+      file: ""
     substeps: 1
     duration: 3.0
     autostart: false

@@ -33,10 +33,23 @@
     dead_zone:
       enabled: false
       half_width: 0.5
+    disturbance:
+      signal: none
+      amplitude: 0.0
+      time: 1.0
+      width: 0.01
+      frequency: 1.0
+      file: ""
     substeps: 1
     duration: 5.0
     autostart: false
     stall_timeout: 5.0
+    command_timeout: 0.1
+    realtime:
+      max_late_fraction: 0.01
+      max_period: 2.0
+      max_latency: 1.0
+      priority: 0
     hold_at_tick: 0
     use_sim_time: false
 /**/encoder:
@@ -53,6 +66,13 @@
     joint_name: joint1
     amplitude: 1.0
     step_time: 0.5
+    signal: step
+    offset: 0.0
+    rate: 1.0
+    frequency: 1.0
+    frequency_end: 10.0
+    sweep_time: 5.0
+    trajectory_file: ""
     use_sim_time: false
 /**/p_controller:
   ros__parameters:
@@ -62,6 +82,10 @@
     kp: 10.0
     input_gain: 4.0
     feedback_gain: 4.0
+    ki: 0.0
+    kd: 0.0
+    derivative_filter: 0.0
+    output_limit: 0.0
     use_sim_time: false
 /**/lead_compensator:
   ros__parameters:
@@ -82,6 +106,13 @@
     inertia: 0.00011420000000000001
     torque_estimate: command
     velocity_deadband: 0.01
+    dither:
+      amplitude: 0.0
+      frequency: 50.0
+      shape: sine
+    dead_zone_inverse:
+      half_width: 0.0
+      band: 0.0
     armature_resistance: 1.16
     torque_constant: 0.0603
     back_emf_constant: 0.0603

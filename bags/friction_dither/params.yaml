@@ -33,6 +33,13 @@
     dead_zone:
       enabled: false
       half_width: 0.5
+    disturbance:
+      signal: none
+      amplitude: 0.0
+      time: 1.0
+      width: 0.01
+      frequency: 1.0
+      file: ""
     substeps: 1
     duration: 5.0
     autostart: false
@@ -103,6 +110,9 @@
       amplitude: 4.0
       frequency: 50.0
       shape: sine
+    dead_zone_inverse:
+      half_width: 0.0
+      band: 0.0
     armature_resistance: 1.16
     torque_constant: 0.0603
     back_emf_constant: 0.0603

@@ -33,6 +33,13 @@
     dead_zone:
       enabled: false
       half_width: 0.5
+    disturbance:
+      signal: none
+      amplitude: 0.0
+      time: 1.0
+      width: 0.01
+      frequency: 1.0
+      file: ""
     substeps: 1
     duration: 4.5
     autostart: false
@@ -99,6 +106,13 @@
     inertia: 0.00011420000000000001
     torque_estimate: back_emf_corrected
     velocity_deadband: 0.01
+    dither:
+      amplitude: 0.0
+      frequency: 50.0
+      shape: sine
+    dead_zone_inverse:
+      half_width: 0.0
+      band: 0.0
     armature_resistance: 1.16
     torque_constant: 0.0603
     back_emf_constant: 0.0603
