@@ -322,6 +322,52 @@ def test_known_limit_breakaway_out_of_a_creep(name):
     assert err <= BOUND, f'{name}: max |dtheta_s| = {err:.3e} rad'
 
 
+#: draws outside the bound, found by 150-draw explorations, that are not the creep of
+#: KNOWN_LIMIT and whose cause is not analysed yet: both have the armature current limit
+#: engaged with an electrical time constant L_a/R_a of 17-56 us against a 1 ms tick
+#: (values rounded; the error each gave when it was added)
+NOT_ANALYSED = {
+    # friction none: 9.2e-6 rad
+    'current_limit_fast_armature': (_hard(
+        {'rate_hz': 1000.0, 'armature_resistance': 1.8, 'torque_constant': 0.2167,
+         'back_emf_constant': 0.2167, 'gear_ratio': 68.82},
+        {'armature_inductance': 3e-05, 'rotor_inertia': 3.302e-06, 'load_inertia': 0.06622,
+         'rotor_damping': 2.205e-05, 'load_damping': 0.0, 'initial_position': 0.7477,
+         'saturation.enabled': True, 'saturation.voltage_limit': 1000.0,
+         'saturation.current_limit': 58.69},
+        {'encoder': {'counts_per_revolution': 1024},
+         'step_reference': {'amplitude': 0.5844, 'step_time': 0.07259},
+         'p_controller': {'kp': 50.0}}), 0.567),
+    # LuGre, a dead zone and the lead: 6.7e-6 rad (6 digits: rounded to 4 it is within)
+    'current_limit_fast_armature_lugre': (_hard(
+        {'rate_hz': 1000.0, 'armature_resistance': 1.39956, 'torque_constant': 0.01,
+         'back_emf_constant': 0.0104587, 'gear_ratio': 30.0},
+        {'armature_inductance': 7.87608e-05, 'rotor_inertia': 8.29865e-05,
+         'load_inertia': 0.162377, 'rotor_damping': 0.0, 'load_damping': 0.0461982,
+         'initial_position': -0.202102, 'saturation.enabled': True,
+         'saturation.voltage_limit': 1000.0, 'saturation.current_limit': 70.203,
+         'friction.model': 'lugre', 'friction.coulomb': 0.00351015, 'friction.viscous': 0.0,
+         'dead_zone.enabled': True, 'dead_zone.half_width': 0.437728,
+         'friction.stribeck': 0.000491326, 'friction.bristle_stiffness': 198427.0,
+         'friction.bristle_damping': 25.2767},
+        {'encoder': {'counts_per_revolution': 16384},
+         'step_reference': {'amplitude': 0.473365, 'step_time': 0.00478948},
+         'p_controller': {'kp': 45.0376},
+         'lead_compensator': {'enabled': True, 't2': 0.00112884, 't1': 0.00417394},
+         'friction_compensator': {'adaptation_gain': 1.0, 'inertia': 0.000271576,
+                                  'torque_estimate': 'back_emf_corrected'}}), 0.6805),
+}
+
+
+@pytest.mark.xfail(strict=True, reason='outside the bound, not analysed yet: the current limit '
+                   'with L_a/R_a far below the tick (docs/model.md, "Known limit")')
+@pytest.mark.parametrize('name', sorted(NOT_ANALYSED))
+def test_draws_outside_the_bound_not_analysed_yet(name):
+    overrides, duration = NOT_ANALYSED[name]
+    err, _, _, _ = engine_vs_reference(overrides, duration)
+    assert err <= BOUND, f'{name}: max |dtheta_s| = {err:.3e} rad'
+
+
 def test_bristle_deflection_stays_inside_its_bound():
     """The exact LuGre flow keeps |z| <= (alpha_0 + alpha_1) / lambda_0; so does the plant on
     the draw that first left it (by 5e-4 of the bound at tick 635)."""
