@@ -1,13 +1,13 @@
 # servo_sim preset "disturbance" (beyond the paper, which treats the other joints'
 # coupling as a disturbance: the Fig. 9b servo, friction + backlash, no compensator,
-# K_P = 30, hit by a resistant moment step of 0.4 N*m on the rotor shaft at 2.5 s, after the
+# K_P = 30, hit by a resistant moment step of 0.4 N*m on the rotor shaft at 1.5 s, after the
 # position step has settled). ROS 2 parameter file: load with
 #   ros2 run servo_sim <node> --ros-args --params-file config/disturbance.yaml
 # or run the whole experiment:  experiment disturbance
 # Motor and gear defaults (not repeated here): maxon RE 40 148877, see config/README.md.
 /**/experiment:
   ros__parameters:
-    duration: 5.0
+    duration: 3.0
 /**/plant:
   ros__parameters:
     friction:
@@ -19,7 +19,7 @@
     disturbance:
       signal: step
       amplitude: 0.4
-      time: 2.5
+      time: 1.5
 /**/p_controller:
   ros__parameters:
     kp: 30.0

@@ -36,12 +36,12 @@
     disturbance:
       signal: step
       amplitude: 0.4
-      time: 2.5
+      time: 1.5
       width: 0.01
       frequency: 1.0
       file: ""
     substeps: 1
-    duration: 5.0
+    duration: 3.0
     autostart: false
     stall_timeout: 5.0
     command_timeout: 0.1
@@ -120,13 +120,13 @@
     use_sim_time: false
 /**/experiment:
   ros__parameters:
-    duration: 5.0
+    duration: 3.0
 /**/recorder:
   ros__parameters:
     output: bags/disturbance_compensated
     overwrite: false
     compression: zstd
-    stop_after_ticks: 5001
+    stop_after_ticks: 3001
     stop_when_finished: false
     config_file: bags/disturbance_compensated/params.yaml
     preset: disturbance_compensated

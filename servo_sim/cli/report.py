@@ -333,7 +333,7 @@ def write_figures(recordings: Sequence[Recording], presets: dict[str, Recording]
                      'dead_zone': 'A drive dead zone (a) and its inverse (b)',
                      'encoder': 'The Fig. 8b loop with the ideal encoder (a) and a coarse '
                                 'one (b)',
-                     'disturbance': 'A 0.4 N*m load step at 2.5 s, uncompensated (a) and '
+                     'disturbance': 'A 0.4 N*m load step at 1.5 s, uncompensated (a) and '
                                     'compensated (b)'}[key]
             panels = [(f'{rec.preset}: {PANEL_TITLES[rec.preset]}',
                        [figures.Curve(rec.trace, r'response $\theta_s$')], rec.metrics)

@@ -620,13 +620,13 @@ def test_disturbance_from_a_file(tmp_path):
 
 
 def test_a_generated_step_is_a_load_torque_change_at_its_tick():
-    """The engine with disturbance.signal step at 2.5 s = the same loop with load_torque set
-    at tick 2500 (Change): the moment is held over the tick that starts at t_k."""
+    """The engine with disturbance.signal step at 1.5 s = the same loop with load_torque set
+    at tick 1500 (Change): the moment is held over the tick that starts at t_k."""
     from servo_sim.core.engine import Change, simulate
     from servo_sim.presets import load
     config = load('disturbance_compensated')[1]
-    generated = simulate(config, ticks=3000)
+    generated = simulate(config, ticks=2000)
     config['plant']['disturbance.signal'] = 'none'
-    changed = simulate(config, ticks=3000, changes=[Change(2500, 'plant', 'load_torque', 0.4)])
+    changed = simulate(config, ticks=2000, changes=[Change(1500, 'plant', 'load_torque', 0.4)])
     np.testing.assert_array_equal(generated['theta_s'], changed['theta_s'])
-    assert np.max(np.abs(generated['theta_s'][2500:] - generated['theta_s'][2500])) > 0.01
+    assert np.max(np.abs(generated['theta_s'][1500:] - generated['theta_s'][1500])) > 0.01
