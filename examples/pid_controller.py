@@ -43,17 +43,18 @@ class Pid:
     def __init__(self, gains: dict[str, float], ts: float) -> None:
         self.gains, self.ts = dict(gains), ts
         self.integral = self.derivative = 0.0
-        self.last_y: float | None = None
+        self.last: float | None = None
 
     def update(self, reference: float, measured: float) -> float:
         """u_c [V] from theta_i and theta_meas [rad]."""
         g = self.gains
         error = g['input_gain'] * reference - g['feedback_gain'] * measured
-        y = -g['feedback_gain'] * measured
-        last, self.last_y = self.last_y, y
+        last, self.last = self.last, measured
+        # y_k - y_{k-1} with y = -K_T theta_meas (0 at the first tick)
+        step = 0.0 if last is None else g['feedback_gain'] * (last - measured)
         tf = g['derivative_filter']
         self.derivative = (tf / (tf + self.ts) * self.derivative
-                           + g['kd'] / (tf + self.ts) * (y - (y if last is None else last)))
+                           + g['kd'] / (tf + self.ts) * step)
         integral = self.integral + g['ki'] * self.ts * error
         u = g['kp'] * error + integral + self.derivative
         limit = g['output_limit']

@@ -40,8 +40,8 @@ from typing import Any
 
 from servo_sim.bag.metadata import METADATA_FILE
 from servo_sim.bag.writer import remove_bag
-from servo_sim.cli.report import (metrics_table as report_table, rejection_of,
-                                  rejection_text, tracking_of, tracking_text, write_metrics)
+from servo_sim.cli.report import (metrics_table as report_table, rejection_of, summary_lines,
+                                  tracking_of, write_metrics)
 from servo_sim.core.engine import duration_ticks
 from servo_sim.core.metrics import StepInfo, step_metrics
 from servo_sim.errors import BagExistsError, ExperimentError, ParameterError, ServoSimError
@@ -182,6 +182,10 @@ class Result:
     drain_s: float = 0.0
     #: real time: the verdict on the run (None in lockstep, or if none was recorded)
     realtime: Any = None
+    #: tracking metrics of a reference that is not a step (report.tracking_of), else None
+    tracking: Any = None
+    #: disturbance-rejection metrics with a generated disturbance (report.rejection_of)
+    rejection: Any = None
 
 
 def pdeathsig() -> None:  # pragma: no cover - runs in the child
@@ -825,12 +829,14 @@ class Runner:
                                   f'({tick_summary(self.out, ts_ns=self.ts_ns)})')
         metrics = step_metrics(trace.t_ns, trace['reference'], trace['theta_s'])
         verdict = None if self.lockstep else self._verdict()
+        tracking, rejection = tracking_of(trace), rejection_of(trace)
         write_metrics(self.out, self.name, len(trace), metrics, wall_s=wall, realtime=verdict,
-                      tracking=tracking_of(trace), rejection=rejection_of(trace))
+                      tracking=tracking, rejection=rejection)
         loop_s = self._loop_end - self._loop_start if self._loop_end else 0.0
         drain_s = max(0.0, self._done_at - self._loop_end) if self._loop_end else 0.0
         return Result(self.name, self.out, len(trace), wall, metrics, trace, loop_s=loop_s,
-                      drain_s=drain_s, realtime=verdict)
+                      drain_s=drain_s, realtime=verdict, tracking=tracking,
+                      rejection=rejection)
 
     def _verdict(self) -> Any:
         """The plant's final real-time verdict: the bag's (servo_sim.realtime), else the
@@ -933,13 +939,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'{name}: {result.ticks} ticks, loop {result.loop_s:.2f} s ({rate}), '
               f'{result.wall_s:.2f} s with start-up and checks -> {result.bag}', flush=True)
         print(metrics_table([result]))
-        tracking = tracking_of(result.trace)
-        if tracking is not None:
-            frequency = runner.config[STEP_REFERENCE]['frequency']
-            print(f'{name}: {tracking_text(tracking, frequency)}')
-        rejection = rejection_of(result.trace)
-        if rejection is not None:
-            print(f'{name}: {rejection_text(rejection)}')
+        for line in summary_lines(name, result.trace, result.tracking, result.rejection):
+            print(line)
         if not runner.lockstep:
             late = _realtime_verdict(name, result.realtime, allow_late=args.allow_late)
             if late:

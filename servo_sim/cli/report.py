@@ -154,14 +154,35 @@ def rejection_text(rejection: Rejection) -> str:
             f'recovered (within {REJECTION_BAND:.0%} of the step) after {recovery}')
 
 
+def tracking_lines(tracking: Tracking, frequency: float | None = None) -> list[str]:
+    """The tracking metrics as short lines (the figure's text box): error RMS and max
+    [rad], and for a sine its frequency, gain and phase."""
+    lines = [f'tracking error RMS {tracking.rms_error:.4g} rad',
+             f'max {tracking.max_error:.4g} rad']
+    if math.isfinite(tracking.gain):
+        lines += [f'sine{f" at {frequency:g} Hz" if frequency else ""}',
+                  f'gain {tracking.gain:.4f}', f'phase {tracking.phase_deg:+.2f} deg']
+    return lines
+
+
 def tracking_text(tracking: Tracking, frequency: float | None = None) -> str:
     """One line: tracking error RMS and max [rad], and gain/phase for a sine."""
-    text = (f'tracking error RMS {tracking.rms_error:.4g} rad, max {tracking.max_error:.4g} '
-            f'rad')
-    if math.isfinite(tracking.gain):
-        at = f' at {frequency:g} Hz' if frequency else ''
-        text += f'; sine{at}: gain {tracking.gain:.4f}, phase {tracking.phase_deg:+.2f} deg'
-    return text
+    parts = tracking_lines(tracking, frequency)
+    text = f'{parts[0]}, {parts[1]}'
+    return text + (f'; {parts[2]}: {parts[3]}, {parts[4]}' if len(parts) > 2 else '')
+
+
+def summary_lines(label: str, trace: Trace, tracking: Tracking | None,
+                  rejection: Rejection | None) -> list[str]:
+    """What experiment and report print under the metrics table for a run whose reference
+    is not a step or that has a generated disturbance."""
+    lines = []
+    if tracking is not None:
+        frequency = trace.config[STEP_REFERENCE]['frequency']
+        lines.append(f'{label}: {tracking_text(tracking, frequency)}')
+    if rejection is not None:
+        lines.append(f'{label}: {rejection_text(rejection)}')
+    return lines
 
 
 def metrics_record(preset: str, ticks: int, info: StepInfo,
@@ -307,9 +328,8 @@ def write_figures(recordings: Sequence[Recording], presets: dict[str, Recording]
         verdict = rec.realtime
         box = None
         if rec.tracking is not None:
-            box = tracking_text(rec.tracking, rec.trace.config[STEP_REFERENCE]['frequency'])
-            box = box.replace(', max', '\nmax').replace('; ', '\n').replace(': gain', '\ngain')
-            box = box.replace(', phase', '\nphase')
+            box = '\n'.join(tracking_lines(rec.tracking,
+                                           rec.trace.config[STEP_REFERENCE]['frequency']))
         written.append(figures.response_figure(
             rec.trace, rec.metrics, name=rec.label, path=rec.bag / figures.RESPONSE_FILE,
             note=verdict.summary() if verdict else '', warn=bool(verdict and not verdict.held),
@@ -438,11 +458,8 @@ def main(argv: list[str] | None = None) -> int:
                           rejection=rec.rejection)
         print(metrics_table((rec.label, rec.metrics) for rec in recordings))
         for rec in recordings:
-            if rec.tracking is not None:
-                frequency = rec.trace.config[STEP_REFERENCE]['frequency']
-                print(f'{rec.label}: {tracking_text(rec.tracking, frequency)}')
-            if rec.rejection is not None:
-                print(f'{rec.label}: {rejection_text(rec.rejection)}')
+            for line in summary_lines(rec.label, rec.trace, rec.tracking, rec.rejection):
+                print(line)
             if rec.realtime is not None:
                 print(f'{rec.label}: {rec.realtime.summary()}')
         if not args.no_figures:

@@ -278,7 +278,7 @@ class PController(Block):
         super().__init__(params)
         self.integral = 0.0     #: I_k [V]
         self.derivative = 0.0   #: D_k [V]
-        self._last_y: float | None = None
+        self._last: float | None = None   #: theta_meas of the tick before [rad]
 
     def _derive(self) -> None:
         p = self.params
@@ -294,13 +294,13 @@ class PController(Block):
     def command(self, reference: float, measured: float) -> float:
         """Controller output [V] from reference and measured angle [rad]; call once per
         tick (the integral and derivative terms step with it)."""
-        y = -self._kt * measured
-        last, self._last_y = self._last_y, y
+        last, self._last = self._last, measured
         if not self._pid:
             return self._kp * (self._ki * reference - self._kt * measured)
         error = self._ki * reference - self._kt * measured
-        self.derivative = self._d_keep * self.derivative + self._d_gain * (
-            y - (y if last is None else last))
+        # y - y_{k-1} with y = -K_T theta_meas (0 at the first tick)
+        step = 0.0 if last is None else self._kt * (last - measured)
+        self.derivative = self._d_keep * self.derivative + self._d_gain * step
         integral = self.integral + self._i_step * error
         u = self._kp * error + integral + self.derivative
         limit = self._limit

@@ -64,11 +64,6 @@ DEAD_ZONE_COMPENSATED_MAX_RESIDUAL = 0.001
 LIMIT_CYCLE_MIN_PTP = 0.005
 LIMIT_CYCLE_MIN_CROSSINGS = 8
 
-#: Presets the claims read.
-PRESETS = ('linear', 'saturation', 'friction', 'friction_compensated', 'backlash',
-           'backlash_compensated', 'full_kp10', 'full_kp30', 'friction_dither', 'dead_zone',
-           'dead_zone_compensated', 'encoder_limit_cycle')
-
 
 class Claim(NamedTuple):
     """Outcome of one claim: ``name``, ``passed`` and the measured ``numbers`` (text)."""
@@ -122,11 +117,22 @@ def saturation_delays(linear: Any, saturation: Any) -> Claim:
                  f'< linear {y_lin:.4f} rad')
 
 
+def _error_above(name: str, info: StepInfo, minimum: float) -> Claim:
+    """|steady-state error| > ``minimum`` [rad]."""
+    sse = abs(info.steady_state_error)
+    return Claim(name, bool(sse > minimum), f'|sse| {sse:.4f} rad (> {minimum} rad)')
+
+
+def _residual_below(name: str, info: StepInfo, maximum: float) -> Claim:
+    """Residual error < ``maximum`` [rad]."""
+    res = info.residual_error
+    return Claim(name, bool(res < maximum), f'residual {res:.5f} rad (< {maximum} rad)')
+
+
 def friction_error(friction: StepInfo) -> Claim:
     """Fig. 6a: friction leaves a considerable steady-state error."""
-    sse = abs(friction.steady_state_error)
-    return Claim('friction: considerable steady-state error', bool(sse > FRICTION_MIN_SSE),
-                 f'|sse| {sse:.4f} rad (> {FRICTION_MIN_SSE} rad)')
+    return _error_above('friction: considerable steady-state error', friction,
+                        FRICTION_MIN_SSE)
 
 
 def friction_compensation(friction: StepInfo, compensated: StepInfo) -> Claim:
@@ -151,10 +157,8 @@ def backlash_error(backlash: StepInfo) -> Claim:
 
 def backlash_compensation(compensated: StepInfo) -> Claim:
     """Fig. 8b: the lead compensator removes the backlash error."""
-    res = compensated.residual_error
-    return Claim('backlash_compensated: error gone',
-                 bool(res < BACKLASH_COMPENSATED_MAX_RESIDUAL),
-                 f'residual {res:.5f} rad (< {BACKLASH_COMPENSATED_MAX_RESIDUAL} rad)')
+    return _residual_below('backlash_compensated: error gone', compensated,
+                           BACKLASH_COMPENSATED_MAX_RESIDUAL)
 
 
 def gain_shortens_settling(kp10: StepInfo, kp30: StepInfo) -> Claim:
@@ -177,17 +181,13 @@ def dither_reduces_friction_error(friction: StepInfo, dithered: StepInfo) -> Cla
 
 def dead_zone_error(dead_zone: StepInfo) -> Claim:
     """Beyond the paper: a drive dead zone leaves a steady-state error."""
-    sse = abs(dead_zone.steady_state_error)
-    return Claim('dead_zone: steady-state error', bool(sse > DEAD_ZONE_MIN_SSE),
-                 f'|sse| {sse:.4f} rad (> {DEAD_ZONE_MIN_SSE} rad)')
+    return _error_above('dead_zone: steady-state error', dead_zone, DEAD_ZONE_MIN_SSE)
 
 
 def dead_zone_compensation(compensated: StepInfo) -> Claim:
     """Beyond the paper: the dead-zone inverse removes that error."""
-    res = compensated.residual_error
-    return Claim('dead_zone_compensated: error gone with the inverse',
-                 bool(res < DEAD_ZONE_COMPENSATED_MAX_RESIDUAL),
-                 f'residual {res:.5f} rad (< {DEAD_ZONE_COMPENSATED_MAX_RESIDUAL} rad)')
+    return _residual_below('dead_zone_compensated: error gone with the inverse', compensated,
+                           DEAD_ZONE_COMPENSATED_MAX_RESIDUAL)
 
 
 def _swing(run: Any) -> tuple[float, int]:
@@ -224,6 +224,10 @@ CLAIMS: tuple[tuple[tuple[str, ...], bool, Callable[..., Claim]], ...] = (
     (('dead_zone_compensated',), False, dead_zone_compensation),
     (('backlash_compensated', 'encoder_limit_cycle'), True, coarse_encoder_limit_cycle),
 )
+
+
+#: Presets the claims read (in the order of CLAIMS).
+PRESETS = tuple(dict.fromkeys(p for presets, _, _ in CLAIMS for p in presets))
 
 
 def check_claims(runs: Mapping[str, Any]) -> list[Claim]:

@@ -14,8 +14,16 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 
+class _Record:
+    """A metrics record: ``as_dict`` gives field name -> value (JSON-ready; NaN stays)."""
+
+    def as_dict(self) -> dict[str, float]:
+        """Field name -> value."""
+        return asdict(self)   # type: ignore[call-overload]
+
+
 @dataclass(frozen=True)
-class StepInfo:
+class StepInfo(_Record):
     """Step metrics (times [s], angles [rad], overshoot/undershoot [%])."""
 
     rise_time: float
@@ -29,10 +37,6 @@ class StepInfo:
     steady_state_value: float
     steady_state_error: float = math.nan
     residual_error: float = math.nan
-
-    def as_dict(self) -> dict[str, float]:
-        """Plain dict (JSON-ready; NaN stays NaN)."""
-        return asdict(self)
 
 
 def step_info(t: np.ndarray, y: np.ndarray, *, yfinal: float | None = None,
@@ -101,7 +105,7 @@ def step_metrics(t_ns: np.ndarray, reference: np.ndarray, response: np.ndarray) 
 
 
 @dataclass(frozen=True)
-class Tracking:
+class Tracking(_Record):
     """How a response follows a reference that is not a step, from the reference's start:
     RMS and largest |theta_i - theta_s| [rad]; for a sine, the gain |theta_s|/|theta_i| [1]
     and phase [deg] (negative: theta_s lags) of the fundamental over whole periods after
@@ -111,10 +115,6 @@ class Tracking:
     max_error: float
     gain: float = math.nan
     phase_deg: float = math.nan
-
-    def as_dict(self) -> dict[str, float]:
-        """Field name -> value (SI; phase in degrees)."""
-        return asdict(self)
 
 
 def _phasor(t: np.ndarray, x: np.ndarray, omega: float) -> complex:
@@ -154,7 +154,7 @@ def tracking_metrics(t_ns: np.ndarray, reference: np.ndarray, response: np.ndarr
 
 
 @dataclass(frozen=True)
-class Rejection:
+class Rejection(_Record):
     """How the load angle answers a disturbance that starts at t_d: the largest deviation
     |theta_s - theta_s(t_d)| after it [rad] and when [s after t_d], the deviation at the last
     tick [rad], and the recovery time [s after t_d]: from when on theta_s stays within
@@ -164,10 +164,6 @@ class Rejection:
     peak_time: float
     final_deviation: float
     recovery_time: float
-
-    def as_dict(self) -> dict[str, float]:
-        """Field name -> value (SI)."""
-        return asdict(self)
 
 
 def rejection_metrics(t_ns: np.ndarray, response: np.ndarray, *, start_ns: int,

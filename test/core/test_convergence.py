@@ -313,15 +313,6 @@ KNOWN_LIMIT = {
 }
 
 
-@pytest.mark.xfail(strict=True, reason='known limit: a LuGre breakaway out of a slow creep on '
-                   'a Stribeck curve is off by 2e-5 to 2e-4 rad (docs/model.md, "Known limit")')
-@pytest.mark.parametrize('name', sorted(KNOWN_LIMIT))
-def test_known_limit_breakaway_out_of_a_creep(name):
-    overrides, duration = KNOWN_LIMIT[name]
-    err, _, _, _ = engine_vs_reference(overrides, duration)
-    assert err <= BOUND, f'{name}: max |dtheta_s| = {err:.3e} rad'
-
-
 #: draws outside the bound, found by 150-draw explorations, that are not the creep of
 #: KNOWN_LIMIT and whose cause is not analysed yet: both have the armature current limit
 #: engaged with an electrical time constant L_a/R_a of 17-56 us against a 1 ms tick
@@ -359,11 +350,22 @@ NOT_ANALYSED = {
 }
 
 
-@pytest.mark.xfail(strict=True, reason='outside the bound, not analysed yet: the current limit '
-                   'with L_a/R_a far below the tick (docs/model.md, "Known limit")')
-@pytest.mark.parametrize('name', sorted(NOT_ANALYSED))
-def test_draws_outside_the_bound_not_analysed_yet(name):
-    overrides, duration = NOT_ANALYSED[name]
+_CREEP = pytest.mark.xfail(strict=True, reason='known limit: a LuGre breakaway out of a slow '
+                           'creep on a Stribeck curve is off by 2e-5 to 2e-4 rad (docs/model.md, '
+                           '"Known limit")')
+_FAST_ARMATURE = pytest.mark.xfail(strict=True, reason='outside the bound, not analysed yet: the '
+                                   'current limit with L_a/R_a far below the tick '
+                                   '(docs/model.md, "Known limit")')
+
+
+@pytest.mark.parametrize('cases, name', [
+    *(pytest.param(KNOWN_LIMIT, name, marks=_CREEP, id=name) for name in sorted(KNOWN_LIMIT)),
+    *(pytest.param(NOT_ANALYSED, name, marks=_FAST_ARMATURE, id=name)
+      for name in sorted(NOT_ANALYSED))])
+def test_known_limits(cases, name):
+    """Each case of KNOWN_LIMIT and NOT_ANALYSED is outside the bound today (strict: the
+    suite fails once one is within it, so its mark goes with the fix)."""
+    overrides, duration = cases[name]
     err, _, _, _ = engine_vs_reference(overrides, duration)
     assert err <= BOUND, f'{name}: max |dtheta_s| = {err:.3e} rad'
 
